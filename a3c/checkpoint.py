@@ -1,0 +1,77 @@
+"""Checkpoints: plain dicts of tensors and numbers, written atomically, read with weights_only=True."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from pathlib import Path
+
+import torch
+
+from a3c.config import Config, ConfigError
+from a3c.model import build_model
+
+FORMAT = 1
+REQUIRED = ("model", "optimizer", "global_step", "updates", "config", "obs_shape", "n_actions")
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be used; the message is one line for the user."""
+
+
+def save(path: Path, state: dict) -> None:
+    """Write to a temporary file in the same folder, then rename over `path`.
+
+    A crash or a full disk mid-write leaves the old checkpoint untouched: rename is atomic on POSIX.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save({"format": FORMAT, **state}, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def load(path: Path) -> dict:
+    """Read and sanity-check a checkpoint; every failure is a CheckpointError with a one-line reason."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # Also what a pickle carrying code looks like under weights_only=True: it is refused, never run.
+        raise CheckpointError(f"{path}: not a checkpoint of tensors and plain data; refused") from None
+    except (zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError) as e:
+        raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({type(e).__name__})") from None
+    if not isinstance(state, dict) or any(key not in state for key in REQUIRED):
+        raise CheckpointError(f"{path}: not an a3c checkpoint (expected keys {', '.join(REQUIRED)})")
+    if state.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {state.get('format')!r}, this version reads {FORMAT}")
+    return state
+
+
+def load_model(path: Path):
+    """(config, model with the checkpoint's weights, checkpoint dict)."""
+    state = load(path)
+    try:
+        cfg = Config.from_dict(state["config"]).validate()
+    except (ConfigError, TypeError) as e:
+        raise CheckpointError(f"{path}: bad config in checkpoint ({e})") from None
+    model = build_model(cfg, tuple(state["obs_shape"]), int(state["n_actions"]))
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()
+        raise CheckpointError(f"{path}: weights do not fit the network ({' '.join(first[:2])[:200]})") from None
+    return cfg, model, state

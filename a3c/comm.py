@@ -1,0 +1,107 @@
+"""The MPI protocol between rank 0 and the workers, in one place.
+
+Two messages, both one flat float32 buffer sent with the buffer (uppercase) calls:
+
+  worker -> rank 0, tag GRAD:    [gradient header | gradient of every parameter]
+  rank 0 -> worker, tag PARAMS:  [params header   | every parameter]
+
+Integer header fields are stored as int32 bit patterns in the float32 buffer (`.view(np.int32)`), so the
+parameter version stays exact past float32's 2**24. Receive buffers start filled with NaN: a payload nobody
+wrote is non-finite and rank 0 rejects it rather than applying garbage.
+
+Waiting uses Test plus a short sleep. A blocking Recv under this Open MPI spins a whole core while it waits,
+which on a machine with one worker per core steals time from the workers.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from mpi4py import MPI
+
+TAG_GRAD = 11
+TAG_PARAMS = 12
+
+MAX_EPISODES = 4  # a rollout stops at an episode end, so one slot is used; the rest is headroom
+
+# Gradient header: int32 slots, then float32 slots.
+G_VERSION, G_STEPS, G_FRAMES, G_EPISODES = 0, 1, 2, 3
+G_EP_LEN = 4  # MAX_EPISODES slots
+G_INTS = G_EP_LEN + MAX_EPISODES
+G_POLICY_LOSS, G_VALUE_LOSS, G_ENTROPY, G_GRAD_NORM = G_INTS, G_INTS + 1, G_INTS + 2, G_INTS + 3
+G_EP_RETURN = G_INTS + 4
+GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
+
+# Params header: int32 slots.
+P_VERSION, P_COMMAND = 0, 1
+PARAMS_HEADER = 2
+CMD_TRAIN, CMD_STOP = 0, 1
+
+
+class Message:
+    """A header plus payload in one float32 buffer, with the header's int32 view."""
+
+    def __init__(self, header: int, n_params: int):
+        self.buf = np.full(header + n_params, np.nan, dtype=np.float32)
+        self.ints = self.buf[:header].view(np.int32)
+        self.header = self.buf[:header]
+        self.payload = self.buf[header:]
+
+
+class GradientMessage(Message):
+    def __init__(self, n_params: int):
+        super().__init__(GRAD_HEADER, n_params)
+
+    def write_header(self, version, steps, frames, policy_loss, value_loss, entropy, grad_norm, episodes=()):
+        if len(episodes) > MAX_EPISODES:
+            raise ValueError(f"at most {MAX_EPISODES} episodes fit in one message, got {len(episodes)}")
+        self.ints[[G_VERSION, G_STEPS, G_FRAMES, G_EPISODES]] = version, steps, frames, len(episodes)
+        self.header[[G_POLICY_LOSS, G_VALUE_LOSS, G_ENTROPY, G_GRAD_NORM]] = (
+            policy_loss,
+            value_loss,
+            entropy,
+            grad_norm,
+        )
+        for i, (ret, length) in enumerate(episodes):
+            self.header[G_EP_RETURN + i] = ret
+            self.ints[G_EP_LEN + i] = length
+
+    def episodes(self) -> list[tuple[float, int]]:
+        n = int(self.ints[G_EPISODES])
+        return [(float(self.header[G_EP_RETURN + i]), int(self.ints[G_EP_LEN + i])) for i in range(n)]
+
+
+class ParamsMessage(Message):
+    def __init__(self, n_params: int):
+        super().__init__(PARAMS_HEADER, n_params)
+
+
+def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None) -> None:
+    while not request.Test(status):
+        time.sleep(poll)
+
+
+def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: MPI.Status) -> int | None:
+    """Index of a completed request, or None after `timeout` seconds or when all requests are null."""
+    deadline = time.monotonic() + timeout
+    while True:
+        index, done = MPI.Request.Testany(requests, status)
+        if done:
+            return None if index == MPI.UNDEFINED else index
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(poll)
+
+
+def received_floats(status: MPI.Status) -> int:
+    return status.Get_count(MPI.FLOAT)
+
+
+def exit_cleanly(code: int):
+    """Exit with `code`, finalizing MPI first so mpi4py's runner does not turn a refusal into MPI_Abort."""
+    import sys
+
+    if code and MPI.Is_initialized() and not MPI.Is_finalized():
+        MPI.Finalize()
+    sys.exit(code)

@@ -1,0 +1,214 @@
+"""The one training configuration: CLI flags, config.json and tensorboard hparams all come from `Config`.
+
+This module imports only the standard library, so `python -m a3c.config ARGS` can check a command line in a
+few milliseconds before mpirun starts any rank.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import sys
+import time
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+
+class ConfigError(ValueError):
+    """A user mistake in the configuration; shown as one line, never as a traceback."""
+
+
+@dataclass
+class Config:
+    # Budget and output
+    total_steps: int = 5_000_000
+    """env frames (not agent steps) to train for, summed over all workers"""
+    run_dir: str = ""
+    """where config.json, tensorboard events and checkpoints go; empty means runs/<env-id>__<time>"""
+    seed: int = 1
+    """base seed; rank r seeds its env and torch with seed + 10000 * r"""
+    checkpoint_interval: float = 300.0
+    """seconds between writes of checkpoints/last.pt (it is also written at the end)"""
+    log_interval: float = 10.0
+    """seconds between tensorboard scalar points and console progress lines"""
+    return_window: int = 100
+    """episodes in the moving-average return that picks best.pt"""
+
+    # Environment
+    env_id: str = "CarRacing-v3"
+    """gymnasium id of the environment"""
+    action_repeat: int = 4
+    """env frames each agent action is held for; rewards are summed over them"""
+    frame_stack: int = 4
+    """grayscale frames stacked into one observation"""
+    action_set: Literal["default", "stock5"] = "default"
+    """discrete actions: default = accelerate, brake, left, right; stock5 = gymnasium's discrete CarRacing set"""
+
+    # Algorithm
+    n_steps: int = 20
+    """agent steps per rollout before a gradient is sent (fewer when an episode ends)"""
+    gamma: float = 0.99
+    """discount factor per agent step"""
+    entropy_coef: float = 0.01
+    """weight of the entropy bonus in the loss"""
+    value_coef: float = 0.5
+    """weight of the value loss in the loss"""
+    max_grad_norm: float = 40.0
+    """the worker clips the global gradient norm to this before sending"""
+    reward_scale: float = 0.1
+    """training rewards are multiplied by this (episode returns and evaluation always use the raw reward)"""
+
+    # Optimizer (rank 0)
+    optimizer: Literal["rmsprop", "adam"] = "rmsprop"
+    """optimizer held by rank 0"""
+    lr: float = 1e-3
+    """initial learning rate"""
+    lr_schedule: Literal["linear", "constant"] = "linear"
+    """linear anneals the learning rate to 0 at total_steps"""
+    rmsprop_alpha: float = 0.99
+    """RMSProp smoothing constant"""
+    optim_eps: float = 1e-5
+    """epsilon added to the optimizer's denominator"""
+
+    # Model
+    model: Literal["a3c", "nature"] = "a3c"
+    """a3c: conv 16x8x8/4, conv 32x4x4/2 (Mnih et al. 2016); nature: the 3-conv DQN torso"""
+    hidden_size: int = 256
+    """units in the dense layer after the convolutions"""
+
+    # Processes
+    poll_interval: float = 0.001
+    """seconds a rank sleeps between polls while it waits for a message, so waiting costs no core"""
+
+    def validate(self) -> Config:
+        """Raise ConfigError naming the first option whose value makes no sense."""
+        positive_int = ("total_steps", "n_steps", "action_repeat", "frame_stack", "return_window", "hidden_size")
+        for name in positive_int:
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{flag(name)} must be at least 1, got {getattr(self, name)}")
+        positive = ("lr", "max_grad_norm", "reward_scale", "checkpoint_interval", "log_interval", "optim_eps")
+        for name in positive:
+            value = getattr(self, name)
+            if not value > 0 or value == float("inf"):
+                raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
+        for name in ("entropy_coef", "value_coef", "poll_interval"):
+            if not 0 <= getattr(self, name) < float("inf"):
+                raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1:
+            raise ConfigError(f"--gamma must be in (0, 1], got {self.gamma}")
+        if not 0 <= self.rmsprop_alpha < 1:
+            raise ConfigError(f"--rmsprop-alpha must be in [0, 1), got {self.rmsprop_alpha}")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
+        for name, hint in typing.get_type_hints(Config).items():
+            if typing.get_origin(hint) is Literal and getattr(self, name) not in typing.get_args(hint):
+                choices = ", ".join(typing.get_args(hint))
+                raise ConfigError(f"{flag(name)} must be one of {choices}, got {getattr(self, name)!r}")
+        return self
+
+    def resolved_run_dir(self) -> Path:
+        if self.run_dir:
+            return Path(self.run_dir)
+        return Path("runs") / f"{self.env_id}__{time.strftime('%Y%m%d-%H%M%S')}"
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Config:
+        """Build a Config from a saved dict; keys this version does not know are an error."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"saved config has options this version does not know: {', '.join(unknown)}")
+        return cls(**data)
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def field_docs(cls=Config) -> dict[str, str]:
+    """The docstring under each dataclass field, read from the source (CleanRL style)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        is_doc = isinstance(following, ast.Expr) and isinstance(getattr(following, "value", None), ast.Constant)
+        if isinstance(node, ast.AnnAssign) and is_doc:
+            docs[node.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser(prog: str = "a3c.train") -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=prog,
+        description="A3C on CarRacing over MPI. Rank 0 applies gradients; ranks 1..N-1 are workers.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    docs = field_docs()
+    hints = typing.get_type_hints(Config)
+    for f in dataclasses.fields(Config):
+        hint = hints[f.name]
+        kwargs: dict = {"default": f.default, "help": docs[f.name], "dest": f.name}
+        if typing.get_origin(hint) is Literal:
+            kwargs["choices"] = typing.get_args(hint)
+            kwargs["type"] = str
+        else:
+            kwargs["type"] = hint
+        parser.add_argument(flag(f.name), **kwargs)
+    return parser
+
+
+def parse_args(argv: list[str] | None = None) -> Config:
+    """Parse and validate a command line; raises ConfigError on a value that makes no sense."""
+    args = build_parser().parse_args(argv)
+    return Config(**vars(args)).validate()
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """Refuse to mix two runs in one folder."""
+    if run_dir.exists() and (any(run_dir.glob("events.out.tfevents.*")) or (run_dir / "config.json").exists()):
+        raise ConfigError(f"--run-dir {run_dir} already holds a run; choose another folder")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"--run-dir {run_dir} exists and is not a folder")
+
+
+def write_config(cfg: Config, run_dir: Path, world_size: int) -> None:
+    seeds = {"master": cfg.seed, "workers": {str(r): worker_seed(cfg.seed, r) for r in range(1, world_size)}}
+    data = {"config": cfg.to_dict(), "world_size": world_size, "seeds": seeds}
+    (run_dir / "config.json").write_text(json.dumps(data, indent=2) + "\n")
+
+
+def worker_seed(seed: int, rank: int) -> int:
+    return seed + 10_000 * rank
+
+
+def hparams_markdown(cfg: Config) -> str:
+    rows = "\n".join(f"|{k}|{v}|" for k, v in cfg.to_dict().items())
+    return "|param|value|\n|-|-|\n" + rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Check a training command line without starting MPI (mpirun.sh calls this first)."""
+    try:
+        cfg = parse_args(argv)
+        check_run_dir(cfg.resolved_run_dir())
+    except ConfigError as e:
+        print(f"a3c.train: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,147 @@
+"""Score a checkpoint the way the papers do: mean ± std of the raw reward over N stock CarRacing episodes.
+
+    python -m a3c.evaluate runs/reference/model.pt --episodes 100 --json eval.json
+    mpirun -n 4 python -m mpi4py -m a3c.evaluate CHECKPOINT      # episodes spread over the ranks
+
+Only the agent's own observation and action wrappers go around gymnasium's stock env. Training-only settings
+(reward scaling and anything like it) are never applied here, and the returns come from
+RecordEpisodeStatistics sitting directly on the stock env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+DEFAULT_SEED = 1_000_000  # training seeds are seed + 10000 * rank, far below this for any sane rank count
+TAG_RESULT = 21
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="a3c.evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("checkpoint", type=Path, help="a checkpoint (last.pt, best.pt or a shipped model.pt)")
+    p.add_argument("--episodes", type=int, default=100, help="test episodes")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode; episode i uses seed+i")
+    p.add_argument("--json", type=Path, default=None, help="write the results here")
+    p.add_argument("--sample", action="store_true", help="sample actions from the policy instead of taking argmax")
+    p.add_argument("--video", type=Path, default=None, help="record the first episodes of rank 0 here (mp4)")
+    p.add_argument("--video-episodes", type=int, default=3, help="episodes to record with --video")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be at least 1, got {args.episodes}")
+    if args.seed < 0:
+        p.error(f"--seed must be >= 0, got {args.seed}")
+    if args.json is not None and args.json.exists() and args.json.is_dir():
+        p.error(f"--json {args.json} is a folder")
+    return args
+
+
+def make_eval_env(cfg, video_dir=None, video_episodes=3):
+    """The stock env with the agent's observation/action wrappers and nothing else."""
+    import envs
+
+    return envs.make_env(
+        "CarRacing-v3", cfg.action_set, cfg.action_repeat, cfg.frame_stack,
+        video_dir=str(video_dir) if video_dir else None, video_episodes=video_episodes,
+    )()
+
+
+def run_episode(env, model, seed: int, sample: bool) -> tuple[float, int]:
+    import torch
+
+    obs, _ = env.reset(seed=seed)
+    while True:
+        with torch.no_grad():
+            action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=not sample)
+        obs, _, terminated, truncated, info = env.step(int(action))
+        if terminated or truncated:
+            return float(info["episode"]["r"]), int(info["episode"]["l"])
+
+
+def summarize(returns: list[float], lengths: list[int], seed: int, checkpoint: Path, sample: bool) -> dict:
+    import numpy as np
+
+    r = np.asarray(returns, dtype=np.float64)
+    return {
+        "checkpoint": str(checkpoint),
+        "env_id": "CarRacing-v3",
+        "policy": "sample" if sample else "greedy",
+        "episodes": len(r),
+        "seed": seed,
+        "mean": float(r.mean()),
+        "std": float(r.std()),
+        "min": float(r.min()),
+        "max": float(r.max()),
+        "returns": [float(x) for x in r],
+        "lengths": [int(x) for x in lengths],
+    }
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    from mpi4py import MPI
+
+    import torch
+
+    from a3c.checkpoint import CheckpointError, load_model
+
+    torch.set_num_threads(1)
+    world = MPI.COMM_WORLD
+    try:
+        cfg, model, _ = load_model(args.checkpoint)
+    except CheckpointError as e:
+        if world.rank == 0:
+            print(f"a3c.evaluate: error: {e}", file=sys.stderr)
+        return 2
+    model.eval()
+    torch.manual_seed(args.seed + world.rank)
+    env = make_eval_env(cfg, args.video if world.rank == 0 else None, args.video_episodes)
+    mine = list(range(world.rank, args.episodes, world.size))
+    results: dict[int, tuple[float, int]] = {}
+    start = time.monotonic()
+
+    def progress(index, ret, length):
+        results[index] = (ret, length)
+        done = len(results)
+        rate = done / (time.monotonic() - start)
+        print(f"episode {done}/{args.episodes}  seed {args.seed + index}  return {ret:7.1f}  "
+              f"ETA {(args.episodes - done) / rate:4.0f} s", flush=True)
+
+    for index in mine:
+        ret, length = run_episode(env, model, args.seed + index, args.sample)
+        if world.rank == 0:
+            progress(index, ret, length)
+            while world.iprobe(source=MPI.ANY_SOURCE, tag=TAG_RESULT):
+                progress(*world.recv(source=MPI.ANY_SOURCE, tag=TAG_RESULT))
+        else:
+            world.send((index, ret, length), dest=0, tag=TAG_RESULT)
+    env.close()
+    if world.rank == 0:
+        while len(results) < args.episodes:
+            progress(*world.recv(source=MPI.ANY_SOURCE, tag=TAG_RESULT))
+        order = sorted(results)
+        summary = summarize([results[i][0] for i in order], [results[i][1] for i in order],
+                            args.seed, args.checkpoint, args.sample)
+        print(f"CarRacing-v3 over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "
+              f"(min {summary['min']:.1f}, max {summary['max']:.1f})", flush=True)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            tmp = args.json.with_name(args.json.name + ".tmp")
+            tmp.write_text(json.dumps(summary, indent=2) + "\n")
+            os.replace(tmp, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    if code and "mpi4py.MPI" in sys.modules:
+        from a3c.comm import exit_cleanly
+
+        exit_cleanly(code)
+    sys.exit(code)

@@ -1,0 +1,84 @@
+"""The actor-critic network, and its parameters and gradients laid out as two flat float32 vectors."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+from torch.distributions import Categorical
+
+# (out_channels, kernel, stride) per conv layer
+TORSOS = {
+    "a3c": ((16, 8, 4), (32, 4, 2)),
+    "nature": ((32, 8, 4), (64, 4, 2), (64, 3, 1)),
+}
+
+
+def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class ActorCritic(nn.Module):
+    """Conv torso, one dense layer, a softmax policy head and a linear value head."""
+
+    def __init__(self, obs_shape: tuple[int, ...], n_actions: int, model: str = "a3c", hidden_size: int = 256):
+        super().__init__()
+        layers, channels = [], obs_shape[0]
+        for out, kernel, stride in TORSOS[model]:
+            layers += [orthogonal(nn.Conv2d(channels, out, kernel, stride), np.sqrt(2)), nn.ReLU()]
+            channels = out
+        layers.append(nn.Flatten())
+        self.torso = nn.Sequential(*layers)
+        with torch.no_grad():
+            flat = self.torso(torch.zeros(1, *obs_shape)).shape[1]
+        self.dense = nn.Sequential(orthogonal(nn.Linear(flat, hidden_size), np.sqrt(2)), nn.ReLU())
+        # Small policy weights start the policy near uniform, so early exploration is not biased.
+        self.actor = orthogonal(nn.Linear(hidden_size, n_actions), 0.01)
+        self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """uint8 frames in [0, 255] -> (policy logits, state value)."""
+        h = self.dense(self.torso(obs.float() / 255.0))
+        return self.actor(h), self.critic(h).squeeze(-1)
+
+    def get_value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.forward(obs)[1]
+
+    def get_action_and_value(self, obs: torch.Tensor, action: torch.Tensor | None = None, greedy: bool = False):
+        logits, value = self.forward(obs)
+        dist = Categorical(logits=logits)
+        if action is None:
+            action = logits.argmax(-1) if greedy else dist.sample()
+        return action, dist.log_prob(action), dist.entropy(), value
+
+
+def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic:
+    return ActorCritic(obs_shape, n_actions, cfg.model, cfg.hidden_size)
+
+
+def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray) -> None:
+    """Make every parameter and its .grad a view into the float32 arrays `params` and `grads`.
+
+    The arrays are the MPI message buffers, so sending parameters or gradients is one buffer call with no
+    packing, and an optimizer step on the module updates `params` in place. Autograd accumulates into an
+    existing .grad in place, so zero `grads` before each backward instead of setting grads to None.
+    """
+    tensors = list(module.parameters())
+    total = sum(p.numel() for p in tensors)
+    if params.shape != (total,) or grads.shape != (total,):
+        raise ValueError(f"buffers must hold {total} floats, got {params.shape} and {grads.shape}")
+    flat_p, flat_g = torch.from_numpy(params), torch.from_numpy(grads)
+    offset = 0
+    for p in tensors:
+        n = p.numel()
+        flat_p[offset : offset + n].copy_(p.data.reshape(-1))
+        p.data = flat_p[offset : offset + n].view_as(p)
+        p.grad = flat_g[offset : offset + n].view_as(p)
+        offset += n
+    flat_g.zero_()
+
+
+def num_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

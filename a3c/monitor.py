@@ -1,0 +1,91 @@
+"""What rank 0 shows: tensorboard scalars and histograms, and a compact console progress line."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+from torch.utils.tensorboard import SummaryWriter
+from torch.utils.tensorboard.summary import hparams
+
+from a3c.config import Config, hparams_markdown
+
+UPDATE_TAGS = ("losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/grad_norm")
+
+
+def hms(seconds: float) -> str:
+    if not np.isfinite(seconds):
+        return "?"
+    s = int(seconds)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class Monitor:
+    """Aggregates per-update statistics between log points, so the apply loop only appends to lists."""
+
+    def __init__(self, cfg: Config, run_dir: Path):
+        self.cfg = cfg
+        self.writer = SummaryWriter(log_dir=str(run_dir))
+        self.writer.add_text("hyperparameters", hparams_markdown(cfg))
+        flat = {k: v for k, v in cfg.to_dict().items()}
+        # Written into this run's own event file, not a sub-run, so the HParams tab links to these curves.
+        for summary in hparams(flat, {"charts/episodic_return": 0.0}):
+            self.writer.file_writer.add_summary(summary)
+        self.returns: deque[float] = deque(maxlen=cfg.return_window)
+        self.updates: list[tuple[float, float, float, float]] = []
+        self.lags: list[int] = []
+        self.start = self.last_time = time.monotonic()
+        self.last_frames = 0
+
+    def record_update(self, policy_loss: float, value_loss: float, entropy: float, grad_norm: float, lag: int):
+        self.updates.append((policy_loss, value_loss, entropy, grad_norm))
+        self.lags.append(lag)
+
+    def record_episode(self, ret: float, length: int, step: int) -> None:
+        self.returns.append(ret)
+        self.writer.add_scalar("charts/episodic_return", ret, step)
+        self.writer.add_scalar("charts/episodic_length", length, step)
+
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns)) if self.returns else float("nan")
+
+    def due(self, now: float) -> bool:
+        return now - self.last_time >= self.cfg.log_interval
+
+    def log(self, step: int, updates: int, episodes: int, lr: float, extra: dict[str, float], best: float) -> None:
+        now = time.monotonic()
+        fps = (step - self.last_frames) / max(now - self.last_time, 1e-9)
+        w = self.writer
+        w.add_scalar("charts/fps", fps, step)
+        w.add_scalar("charts/learning_rate", lr, step)
+        w.add_scalar("charts/updates", updates, step)
+        if self.updates:
+            columns = np.array(self.updates, dtype=np.float64)
+            for tag, value in zip(UPDATE_TAGS, columns.mean(axis=0)):
+                w.add_scalar(tag, value, step)
+            w.add_histogram("losses/grad_norm_hist", columns[:, 3], step)
+            w.add_scalar("policy/lag_mean", float(np.mean(self.lags)), step)
+            w.add_scalar("policy/lag_max", float(np.max(self.lags)), step)
+        for tag, value in extra.items():
+            w.add_scalar(tag, value, step)
+        self.updates.clear()
+        self.lags.clear()
+        self.last_time, self.last_frames = now, step
+        self.console(step, fps, updates, episodes, best, now)
+
+    def console(self, step: int, fps: float, updates: int, episodes: int, best: float, now: float) -> None:
+        total = self.cfg.total_steps
+        overall_fps = step / max(now - self.start, 1e-9)
+        eta = (total - step) / overall_fps if overall_fps > 0 else float("inf")
+        line = (
+            f"[{100 * step / total:5.1f}%] frames {step:,}/{total:,}  fps {fps:,.0f}  updates {updates:,}  "
+            f"episodes {episodes:,}  return({len(self.returns)}) {self.mean_return():.1f}  best {best:.1f}  "
+            f"elapsed {hms(now - self.start)}  ETA {hms(max(eta, 0))}"
+        )
+        # One plain line per interval: mpirun forwards output through a pty, and "\r" would garble log files.
+        print(line, flush=True)
+
+    def close(self) -> None:
+        self.writer.close()

@@ -1,0 +1,123 @@
+"""Ranks 1..N-1: roll out n steps with the latest parameters, compute the A3C gradient, send it to rank 0."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from mpi4py import MPI
+
+import envs
+from a3c import comm
+from a3c.config import Config, worker_seed
+from a3c.model import build_model, flatten_parameters, num_parameters
+
+
+def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
+    """R_t = r_t + gamma * R_{t+1}, with R_T = bootstrap.
+
+    The caller picks the bootstrap: 0 when the episode terminated, V(s_T) otherwise, which includes the
+    time-limit truncation (the state still had a future; only our clock ran out).
+    """
+    returns = np.empty(len(rewards), dtype=np.float32)
+    running = bootstrap
+    for t in range(len(rewards) - 1, -1, -1):
+        running = rewards[t] + gamma * running
+        returns[t] = running
+    return returns
+
+
+def a3c_loss(logits, values, actions, returns, value_coef: float, entropy_coef: float):
+    """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
+
+    The advantage R_t - V(s_t) is a constant in the policy term: the critic learns only from its own loss.
+    """
+    dist = torch.distributions.Categorical(logits=logits)
+    advantages = (returns - values).detach()
+    policy_loss = -(dist.log_prob(actions) * advantages).mean()
+    value_loss = (returns - values).pow(2).mean()
+    entropy = dist.entropy().mean()
+    loss = policy_loss + value_coef * value_loss - entropy_coef * entropy
+    return loss, policy_loss.detach(), value_loss.detach(), entropy.detach()
+
+
+class Rollout:
+    """One worker's env, model and message buffers."""
+
+    def __init__(self, cfg: Config, rank: int):
+        self.cfg = cfg
+        seed = worker_seed(cfg.seed, rank)
+        torch.manual_seed(seed)
+        self.env = envs.make_env_from_config(cfg)()
+        self.obs, _ = self.env.reset(seed=seed)
+        self.env.action_space.seed(seed)
+        self.model = build_model(cfg, self.obs.shape, self.env.action_space.n)
+        n = num_parameters(self.model)
+        self.grad_msg = comm.GradientMessage(n)
+        self.params_msg = comm.ParamsMessage(n)
+        # The model reads its weights straight from the receive buffer and writes its gradient straight into
+        # the send buffer.
+        flatten_parameters(self.model, self.params_msg.payload, self.grad_msg.payload)
+        self.episode_steps = 0
+
+    def collect(self):
+        """Up to n_steps agent steps; stops early at the end of an episode."""
+        cfg = self.cfg
+        obs = np.empty((cfg.n_steps + 1, *self.obs.shape), dtype=np.uint8)
+        actions = np.empty(cfg.n_steps, dtype=np.int64)
+        rewards = np.empty(cfg.n_steps, dtype=np.float32)
+        frames, episodes, terminated = 0, [], False
+        t = 0
+        while t < cfg.n_steps:
+            obs[t] = self.obs
+            with torch.no_grad():
+                logits, _ = self.model(torch.from_numpy(self.obs[None]))
+                actions[t] = torch.distributions.Categorical(logits=logits).sample().item()
+            self.obs, rewards[t], terminated, truncated, info = self.env.step(actions[t])
+            t += 1
+            self.episode_steps += 1
+            if terminated or truncated:
+                ep = info["episode"]
+                length = int(ep["l"])
+                # Only the last agent step of an episode can hold fewer than action_repeat frames.
+                frames += length - cfg.action_repeat * (self.episode_steps - 1)
+                episodes.append((float(ep["r"]), length))
+                break
+            frames += cfg.action_repeat
+        # The observation after the last action: the bootstrap state, and for a truncated episode the real
+        # final state, not the reset one.
+        obs[t] = self.obs
+        if episodes:
+            self.obs, _ = self.env.reset()
+            self.episode_steps = 0
+        return obs[: t + 1], actions[:t], rewards[:t] * cfg.reward_scale, terminated, frames, episodes
+
+    def gradient(self, obs, actions, rewards, terminated):
+        """Fill grad_msg.payload with the clipped gradient of the A3C loss; return the loss terms."""
+        cfg = self.cfg
+        logits, values = self.model(torch.from_numpy(obs))
+        bootstrap = 0.0 if terminated else float(values[-1].detach())
+        returns = torch.from_numpy(nstep_returns(rewards, bootstrap, cfg.gamma))
+        loss, policy_loss, value_loss, entropy = a3c_loss(
+            logits[:-1], values[:-1], torch.from_numpy(actions), returns, cfg.value_coef, cfg.entropy_coef
+        )
+        self.grad_msg.payload[:] = 0.0
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+        return float(policy_loss), float(value_loss), float(entropy), float(grad_norm)
+
+
+def run_worker(cfg: Config, world: MPI.Comm) -> None:
+    torch.set_num_threads(1)
+    worker = Rollout(cfg, world.rank)
+    poll = cfg.poll_interval
+    comm.wait(world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS), poll)
+    while worker.params_msg.ints[comm.P_COMMAND] != comm.CMD_STOP:
+        version = int(worker.params_msg.ints[comm.P_VERSION])
+        obs, actions, rewards, terminated, frames, episodes = worker.collect()
+        stats = worker.gradient(obs, actions, rewards, terminated)
+        worker.grad_msg.write_header(version, len(actions), frames, *stats, episodes=episodes)
+        # Post the receive first so rank 0's reply never waits for us.
+        recv = world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS)
+        comm.wait(world.Isend(worker.grad_msg.buf, dest=0, tag=comm.TAG_GRAD), poll)
+        comm.wait(recv, poll)
+    worker.env.close()

@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# Train A3C on every core: ./mpirun.sh [-n NPROCS] [--hostfile FILE] [training options...]   (--help lists them)
+#
+# On first use it creates .venv here and installs the package into it, unless the active Python environment
+# can already import a3c. NPROCS defaults to cores + 1: rank 0 applies gradients, every other rank is a worker.
+set -euo pipefail
+
+A3C_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+
+# a3c_python EXTRA: print a python that can import a3c (and EXTRA's dependencies), bootstrapping .venv if needed.
+a3c_python() {
+    local extra="${1:-}" venv="$A3C_ROOT/.venv" probe="import a3c, envs, mpi4py, torch, gymnasium"
+    [ "$extra" = test ] && probe="$probe, pytest"
+    if [ -n "${VIRTUAL_ENV:-}${CONDA_PREFIX:-}" ] && [ "${VIRTUAL_ENV:-}" != "$venv" ] \
+        && python -c "$probe" >/dev/null 2>&1; then
+        command -v python
+        return
+    fi
+    if ! [ -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "$probe" >/dev/null 2>&1; then
+        echo "a3c: setting up $venv (first run only)..." >&2
+        command -v python3 >/dev/null || { echo "a3c: python3 is needed" >&2; exit 1; }
+        [ -x "$venv/bin/python" ] || python3 -m venv "$venv" >&2
+        "$venv/bin/python" -m pip install --quiet --upgrade pip >&2
+        # Pin torch first: a looser resolve can pull a multi-GB CUDA build. A3C_TORCH overrides the pin.
+        "$venv/bin/python" -m pip install --quiet "${A3C_TORCH:-torch==2.13.0}" >&2
+        "$venv/bin/python" -m pip install --quiet -e "$A3C_ROOT${extra:+[$extra]}" >&2
+    fi
+    echo "$venv/bin/python"
+}
+
+mpi_env() {
+    # Open MPI refuses root without these, and more ranks than cores without oversubscription.
+    export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMP_NUM_THREADS=1
+    export OMPI_MCA_rmaps_base_oversubscribe=1 PRTE_MCA_rmaps_default_mapping_policy=:oversubscribe
+}
+
+main() {
+    local nprocs="" hostfile="" args=()
+    while [ $# -gt 0 ]; do
+        case "$1" in
+            -n|-np) [ $# -ge 2 ] || { echo "mpirun.sh: error: $1 needs a number" >&2; exit 2; }
+                    nprocs="$2"; shift 2 ;;
+            --hostfile) [ $# -ge 2 ] || { echo "mpirun.sh: error: --hostfile needs a file" >&2; exit 2; }
+                        hostfile="$2"; shift 2 ;;
+            *) args+=("$1"); shift ;;
+        esac
+    done
+    if [ -n "$nprocs" ] && ! [[ "$nprocs" =~ ^[0-9]+$ && "$nprocs" -ge 2 ]]; then
+        echo "mpirun.sh: error: -n must be a whole number >= 2 (rank 0 plus at least one worker), got '$nprocs'" >&2
+        exit 2
+    fi
+    if [ -n "$hostfile" ] && ! [ -r "$hostfile" ]; then
+        echo "mpirun.sh: error: --hostfile $hostfile is not a readable file" >&2
+        exit 2
+    fi
+    nprocs="${nprocs:-$(( $(nproc) + 1 ))}"
+    local py
+    py="$(a3c_python)"
+    for a in "${args[@]+"${args[@]}"}"; do
+        if [ "$a" = -h ] || [ "$a" = --help ]; then
+            exec "$py" -m a3c.train --help
+        fi
+    done
+    # Check the options before any rank starts: a bad value gets one line, not a job abort.
+    "$py" -m a3c.config "${args[@]+"${args[@]}"}" || exit $?
+    mpi_env
+    local mpirun
+    mpirun="$(dirname "$py")/mpirun"
+    [ -x "$mpirun" ] || mpirun="mpirun"
+    exec "$mpirun" -n "$nprocs" ${hostfile:+--hostfile "$hostfile"} \
+        -x OMP_NUM_THREADS -x PYTHONUNBUFFERED=1 \
+        "$py" -m mpi4py -m a3c.train "${args[@]+"${args[@]}"}"
+}
+
+if [ "${BASH_SOURCE[0]}" = "$0" ]; then
+    main "$@"
+fi

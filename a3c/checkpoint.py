@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import zipfile
 from pathlib import Path
 
 import torch
@@ -52,7 +51,8 @@ def load(path: Path) -> dict:
     except pickle.UnpicklingError:
         # Also what a pickle carrying code looks like under weights_only=True: it is refused, never run.
         raise CheckpointError(f"{path}: not a checkpoint of tensors and plain data; refused") from None
-    except (zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError) as e:
+    # torch.load raises many exception types on a damaged file; to a user they all mean the same.
+    except Exception as e:  # noqa: BLE001
         raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({type(e).__name__})") from None
     if not isinstance(state, dict) or any(key not in state for key in REQUIRED):
         raise CheckpointError(f"{path}: not an a3c checkpoint (expected keys {', '.join(REQUIRED)})")

@@ -10,11 +10,13 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import itertools
 import json
+import re
 import sys
 import time
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -138,7 +140,7 @@ def field_docs(cls=Config) -> dict[str, str]:
     tree = ast.parse(inspect.getsource(cls))
     body = tree.body[0].body
     docs = {}
-    for node, following in zip(body, body[1:]):
+    for node, following in itertools.pairwise(body):
         is_doc = isinstance(following, ast.Expr) and isinstance(getattr(following, "value", None), ast.Constant)
         if isinstance(node, ast.AnnAssign) and is_doc:
             docs[node.target.id] = " ".join(following.value.value.split())
@@ -156,6 +158,8 @@ def build_parser(prog: str = "a3c.train") -> argparse.ArgumentParser:
         description="A3C on CarRacing over MPI. Rank 0 applies gradients; ranks 1..N-1 are workers.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    # So that `--lr -1e-3` reads as a negative number (and is refused as such), not as an unknown option.
+    parser._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
     docs = field_docs()
     hints = typing.get_type_hints(Config)
     for f in dataclasses.fields(Config):

@@ -47,8 +47,12 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3):
     import envs
 
     return envs.make_env(
-        "CarRacing-v3", cfg.action_set, cfg.action_repeat, cfg.frame_stack,
-        video_dir=str(video_dir) if video_dir else None, video_episodes=video_episodes,
+        "CarRacing-v3",
+        cfg.action_set,
+        cfg.action_repeat,
+        cfg.frame_stack,
+        video_dir=str(video_dir) if video_dir else None,
+        video_episodes=video_episodes,
     )()
 
 
@@ -85,9 +89,8 @@ def summarize(returns: list[float], lengths: list[int], seed: int, checkpoint: P
 
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from mpi4py import MPI
-
     import torch
+    from mpi4py import MPI
 
     from a3c.checkpoint import CheckpointError, load_model
 
@@ -110,8 +113,11 @@ def main(argv=None) -> int:
         results[index] = (ret, length)
         done = len(results)
         rate = done / (time.monotonic() - start)
-        print(f"episode {done}/{args.episodes}  seed {args.seed + index}  return {ret:7.1f}  "
-              f"ETA {(args.episodes - done) / rate:4.0f} s", flush=True)
+        print(
+            f"episode {done}/{args.episodes}  seed {args.seed + index}  return {ret:7.1f}  "
+            f"ETA {(args.episodes - done) / rate:4.0f} s",
+            flush=True,
+        )
 
     for index in mine:
         ret, length = run_episode(env, model, args.seed + index, args.sample)
@@ -126,10 +132,14 @@ def main(argv=None) -> int:
         while len(results) < args.episodes:
             progress(*world.recv(source=MPI.ANY_SOURCE, tag=TAG_RESULT))
         order = sorted(results)
-        summary = summarize([results[i][0] for i in order], [results[i][1] for i in order],
-                            args.seed, args.checkpoint, args.sample)
-        print(f"CarRacing-v3 over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "
-              f"(min {summary['min']:.1f}, max {summary['max']:.1f})", flush=True)
+        summary = summarize(
+            [results[i][0] for i in order], [results[i][1] for i in order], args.seed, args.checkpoint, args.sample
+        )
+        print(
+            f"CarRacing-v3 over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "
+            f"(min {summary['min']:.1f}, max {summary['max']:.1f})",
+            flush=True,
+        )
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             tmp = args.json.with_name(args.json.name + ".tmp")

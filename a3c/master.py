@@ -90,8 +90,11 @@ class Master:
         self.global_step += int(ints[comm.G_FRAMES])
         lag = self.updates - int(ints[comm.G_VERSION])
         self.monitor.record_update(
-            float(h[comm.G_POLICY_LOSS]), float(h[comm.G_VALUE_LOSS]), float(h[comm.G_ENTROPY]),
-            float(h[comm.G_GRAD_NORM]), lag,
+            float(h[comm.G_POLICY_LOSS]),
+            float(h[comm.G_VALUE_LOSS]),
+            float(h[comm.G_ENTROPY]),
+            float(h[comm.G_GRAD_NORM]),
+            lag,
         )
         for ret, length in msg.episodes():
             self.episodes += 1
@@ -165,8 +168,9 @@ class Master:
             comm.wait(request, poll)
         self.save("last.pt")
         wall = time.monotonic() - start
-        self.monitor.log(self.global_step, self.updates, self.episodes, learning_rate(cfg, self.global_step),
-                         {}, self.best_return)
+        self.monitor.log(
+            self.global_step, self.updates, self.episodes, learning_rate(cfg, self.global_step), {}, self.best_return
+        )
         self.monitor.close()
         return {
             "global_step": self.global_step,

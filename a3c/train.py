@@ -8,7 +8,7 @@ import sys
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from a3c.config import ConfigError, build_parser, check_run_dir, parse_args, write_config  # noqa: E402
+from a3c.config import ConfigError, build_parser, check_run_dir, parse_args, write_config
 
 
 def fail(message: str) -> int:

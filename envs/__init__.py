@@ -7,7 +7,7 @@ only the frame the agent sees is converted.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -32,7 +32,7 @@ class DiscreteActions(gym.ActionWrapper):
 
     def __init__(self, env: gym.Env, actions):
         super().__init__(env)
-        self.actions = np.asarray(actions, dtype=np.float32)
+        self.actions = np.asarray(actions, dtype=np.float64)  # the stock env steps in float64
         self.action_space = gym.spaces.Discrete(len(self.actions))
 
     def action(self, action):

@@ -1,0 +1,27 @@
+"""The MPI protocol: exact round trips over a real mpirun, and the header layout."""
+
+import numpy as np
+import pytest
+
+from a3c import comm
+
+
+def test_gradient_and_parameters_round_trip_bit_exact(mpirun):
+    result = mpirun(2, "tests/mpi_roundtrip.py", timeout=180)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "ROUNDTRIP OK" in result.stdout
+
+
+def test_header_fields_do_not_overlap():
+    msg = comm.GradientMessage(3)
+    msg.write_header(5, 20, 80, -1.0, 2.0, 1.3, 40.0, episodes=[(1.5, 10), (-2.5, 20)])
+    assert list(msg.ints[[comm.G_VERSION, comm.G_STEPS, comm.G_FRAMES]]) == [5, 20, 80]
+    assert msg.episodes() == [(1.5, 10), (-2.5, 20)]
+    assert msg.header[comm.G_ENTROPY] == np.float32(1.3)
+    # An untouched payload is NaN, so rank 0 would reject a gradient nobody wrote.
+    assert np.isnan(msg.payload).all()
+
+
+def test_too_many_episodes_refused():
+    with pytest.raises(ValueError, match="at most"):
+        comm.GradientMessage(1).write_header(0, 1, 1, 0, 0, 0, 0, episodes=[(0.0, 1)] * (comm.MAX_EPISODES + 1))

@@ -1,0 +1,82 @@
+"""One dataclass drives the CLI; nonsense is refused before any rank starts, in one line naming the option."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+from a3c.config import Config, ConfigError, build_parser, field_docs, parse_args, write_config
+
+
+def test_every_field_has_a_docstring_and_a_flag():
+    docs = field_docs()
+    help_text = build_parser().format_help()
+    for f in dataclasses.fields(Config):
+        assert docs.get(f.name), f"{f.name} has no docstring"
+        assert "--" + f.name.replace("_", "-") in help_text
+
+
+def test_cli_sets_fields():
+    cfg = parse_args(["--gamma", "0.9", "--n-steps", "5", "--optimizer", "adam", "--lr", "3e-4"])
+    assert (cfg.gamma, cfg.n_steps, cfg.optimizer, cfg.lr) == (0.9, 5, "adam", 3e-4)
+    assert parse_args([]) == Config()
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["--gamma", "1.5"], "--gamma"),
+        (["--gamma", "0"], "--gamma"),
+        (["--n-steps", "0"], "--n-steps"),
+        (["--lr", "-1e-3"], "--lr"),
+        (["--lr", "nan"], "--lr"),
+        (["--total-steps", "0"], "--total-steps"),
+        (["--max-grad-norm", "0"], "--max-grad-norm"),
+        (["--entropy-coef", "-0.1"], "--entropy-coef"),
+        (["--action-repeat", "0"], "--action-repeat"),
+        (["--checkpoint-interval", "-5"], "--checkpoint-interval"),
+    ],
+)
+def test_nonsense_is_refused_naming_the_option(argv, option):
+    with pytest.raises(ConfigError, match=option):
+        parse_args(argv)
+
+
+def test_config_json_records_config_and_seeds(tmp_path):
+    write_config(Config(seed=7), tmp_path, world_size=3)
+    data = json.loads((tmp_path / "config.json").read_text())
+    assert data["config"]["seed"] == 7
+    assert data["seeds"] == {"master": 7, "workers": {"1": 10_007, "2": 20_007}}
+
+
+def run(*cmd):
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+
+
+def test_launcher_refuses_bad_value_in_one_line():
+    result = run("bash", "mpirun.sh", "--gamma", "1.5")
+    assert result.returncode == 2
+    assert result.stderr.strip() == "a3c.train: error: --gamma must be in (0, 1], got 1.5"
+    assert "Traceback" not in result.stdout + result.stderr
+
+
+def test_launcher_refuses_bad_rank_count_and_unknown_option():
+    result = run("bash", "mpirun.sh", "-n", "1")
+    assert result.returncode == 2 and "-n must be" in result.stderr
+    result = run(sys.executable, "-m", "a3c.config", "--no-such-option")
+    assert result.returncode == 2 and "unrecognized arguments" in result.stderr
+
+
+def test_help_lists_docstrings():
+    result = run("bash", "mpirun.sh", "--help")
+    assert result.returncode == 0
+    assert "discount factor per agent step" in result.stdout
+
+
+def test_existing_run_dir_is_refused(tmp_path):
+    write_config(Config(), tmp_path, world_size=2)
+    result = run(sys.executable, "-m", "a3c.config", "--run-dir", str(tmp_path))
+    assert result.returncode == 2 and "already holds a run" in result.stderr

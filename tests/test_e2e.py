@@ -1,0 +1,88 @@
+"""End to end: a real `mpirun -n 3` trains for a few thousand frames, then a3c.evaluate scores it."""
+
+import json
+
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from a3c.checkpoint import load_model
+from a3c.model import build_model
+
+TAGS = {
+    "charts/episodic_return",
+    "charts/episodic_length",
+    "charts/fps",
+    "charts/learning_rate",
+    "losses/policy_loss",
+    "losses/value_loss",
+    "losses/entropy",
+    "losses/grad_norm",
+}
+
+
+def test_train_then_evaluate(mpirun, tmp_path):
+    run_dir = tmp_path / "run"
+    result = mpirun(
+        3,
+        "-m",
+        "a3c.train",
+        "--total-steps",
+        "2200",
+        "--run-dir",
+        str(run_dir),
+        "--log-interval",
+        "1",
+        "--seed",
+        "3",
+        "--return-window",
+        "2",
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "done:" in result.stdout
+
+    cfg, model, state = load_model(run_dir / "checkpoints" / "last.pt")
+    assert state["global_step"] >= 2200 and state["updates"] > 0
+    torch.manual_seed(cfg.seed)  # rank 0 builds the initial network from this seed
+    initial = build_model(cfg, tuple(state["obs_shape"]), state["n_actions"])
+    assert any(not torch.equal(a, b) for a, b in zip(model.state_dict().values(), initial.state_dict().values()))
+    assert (run_dir / "checkpoints" / "best.pt").exists()  # two workers finish 2 episodes in 2200 frames
+
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["config"]["total_steps"] == 2200 and config["seeds"]["workers"] == {"1": 10_003, "2": 20_003}
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["global_step"] == state["global_step"]
+
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 0})
+    events.Reload()
+    assert TAGS <= set(events.Tags()["scalars"]), set(events.Tags()["scalars"])
+    assert "losses/grad_norm_hist" in events.Tags()["histograms"]
+    steps = [e.step for e in events.Scalars("charts/episodic_return")]
+    assert steps == sorted(steps) and steps[-1] <= state["global_step"]
+
+    out = tmp_path / "eval.json"
+    result = mpirun(
+        2,
+        "-m",
+        "a3c.evaluate",
+        str(run_dir / "checkpoints" / "last.pt"),
+        "--episodes",
+        "2",
+        "--json",
+        str(out),
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    ev = json.loads(out.read_text())
+    assert ev["episodes"] == 2 and len(ev["returns"]) == 2 and ev["seed"] == 1_000_000
+    assert ev["min"] <= ev["mean"] <= ev["max"] and ev["std"] >= 0
+    assert all(-150 < r < 1000 for r in ev["returns"])
+    assert "± " in result.stdout
+
+
+def test_existing_run_dir_is_not_overwritten(mpirun, tmp_path):
+    (tmp_path / "config.json").write_text("{}")
+    result = mpirun(2, "-m", "a3c.train", "--run-dir", str(tmp_path), timeout=120)
+    assert result.returncode == 2
+    assert "already holds a run" in result.stderr and "Traceback" not in result.stderr
+    assert (tmp_path / "config.json").read_text() == "{}"

@@ -1,0 +1,69 @@
+"""The agent's view of CarRacing: wrappers keep the raw reward, and evaluation sees only the stock env."""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.box2d.car_racing import CarRacing
+
+import envs
+from a3c.config import Config
+from a3c.evaluate import make_eval_env
+
+
+def test_discrete_actions_map_to_the_default_set():
+    env = envs.DiscreteActions(gym.make("CarRacing-v3"), envs.ACTION_SETS["default"])
+    assert env.action_space == gym.spaces.Discrete(4)
+    np.testing.assert_array_equal(env.action(0), [0, 1, 0])  # accelerate
+    np.testing.assert_array_equal(env.action(1), [0, 0, 0.8])  # brake
+    np.testing.assert_array_equal(env.action(2), [-1, 0, 0])  # left
+    np.testing.assert_array_equal(env.action(3), [1, 0, 0])  # right
+
+
+def test_wrapped_env_sums_raw_rewards_of_the_stock_env():
+    # 60 agent steps at action repeat 4 are 240 stock frames with the same action held.
+    wrapped = envs.make_env(action_repeat=4, frame_stack=4)()
+    stock = gym.make("CarRacing-v3")
+    obs, _ = wrapped.reset(seed=3)
+    stock.reset(seed=3)
+    assert obs.shape == (4, 96, 96) and obs.dtype == np.uint8
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        a = int(rng.integers(4))
+        obs, reward, *_ = wrapped.step(a)
+        expected = sum(stock.step(np.array(envs.ACTION_SETS["default"][a]))[1] for _ in range(4))
+        assert reward == np.float64(expected)
+    frame = stock.unwrapped.state  # the last stock RGB frame
+    gray = np.sum(np.multiply(frame, [0.2125, 0.7154, 0.0721]), axis=-1).astype(np.uint8)
+    np.testing.assert_array_equal(obs[-1], gray)  # newest frame last in the stack
+
+
+def test_episode_statistics_are_raw_frames_and_reward():
+    env = envs.make_env(action_repeat=8)()
+    env.reset(seed=0)
+    total, steps = 0.0, 0
+    while True:
+        _, r, terminated, truncated, info = env.step(0)
+        total, steps = total + r, steps + 1
+        if terminated or truncated:
+            break
+    assert info["episode"]["l"] == 1000 and steps == 125  # the stock time limit, in frames
+    assert info["episode"]["r"] == np.float64(total)
+
+
+def test_evaluation_env_is_stock_carracing_with_no_reward_wrappers():
+    cfg = Config(env_id="SomethingElse-v0", reward_scale=0.001, action_repeat=2)
+    env = make_eval_env(cfg)
+    assert type(env.unwrapped) is CarRacing and env.unwrapped.spec.id == "CarRacing-v3"
+    layer = env
+    while layer is not env.unwrapped:
+        assert not isinstance(layer, gym.RewardWrapper), f"{type(layer).__name__} changes the reward"
+        assert type(layer).__name__ in {
+            "FrameStackObservation",
+            "GrayscaleObservation",
+            "RepeatAction",
+            "DiscreteActions",
+            "RecordEpisodeStatistics",
+            "TimeLimit",
+            "OrderEnforcing",
+            "PassiveEnvChecker",
+        }, type(layer).__name__
+        layer = layer.env

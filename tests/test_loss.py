@@ -1,0 +1,47 @@
+"""The A3C loss and its gradient on a case small enough to do by hand."""
+
+import torch
+
+from a3c.worker import a3c_loss
+
+
+def test_loss_value_and_gradient_by_hand():
+    logits = torch.tensor([[0.0, 0.0], [1.0, -1.0]], dtype=torch.float64, requires_grad=True)
+    values = torch.tensor([0.5, -0.5], dtype=torch.float64, requires_grad=True)
+    actions = torch.tensor([0, 1])
+    returns = torch.tensor([1.5, 0.5], dtype=torch.float64)
+    value_coef, entropy_coef = 0.5, 0.01
+    loss, policy_loss, value_loss, entropy = a3c_loss(logits, values, actions, returns, value_coef, entropy_coef)
+    loss.backward()
+
+    p = torch.softmax(logits.detach(), -1)
+    adv = returns - values.detach()  # [1, 1]
+    logp = torch.log(p[[0, 1], actions])
+    assert torch.isclose(policy_loss, -(logp * adv).mean())
+    assert torch.isclose(value_loss, (adv**2).mean())
+    ent = -(p * p.log()).sum(-1)
+    assert torch.isclose(entropy, ent.mean())
+    assert torch.isclose(loss, policy_loss + value_coef * value_loss - entropy_coef * entropy)
+
+    # d/dV of value_coef * mean((R - V)^2) = -2 * value_coef * (R - V) / T; the policy term adds nothing,
+    # because the advantage is held constant.
+    assert torch.allclose(values.grad, -2 * value_coef * adv / 2)
+
+    # d/dlogits of -A * log p_a / T = -A (onehot - p) / T;  of -c * H / T = c * p * (log p + H) / T
+    onehot = torch.nn.functional.one_hot(actions, 2).double()
+    expected = -adv[:, None] * (onehot - p) / 2 + entropy_coef * p * (p.log() + ent[:, None]) / 2
+    assert torch.allclose(logits.grad, expected)
+
+
+def test_loss_passes_gradcheck_in_the_logits():
+    # Only in the logits: the advantage is detached on purpose, so finite differences in the values would
+    # (rightly) disagree with autograd there.
+    torch.manual_seed(0)
+    actions = torch.tensor([2, 0, 1])
+    returns = torch.randn(3, dtype=torch.float64)
+    values = torch.randn(3, dtype=torch.float64)
+
+    def f(logits):
+        return a3c_loss(logits, values, actions, returns, 0.5, 0.01)[0]
+
+    assert torch.autograd.gradcheck(f, (torch.randn(3, 3, dtype=torch.float64, requires_grad=True),))

@@ -1,0 +1,52 @@
+"""The network's shape, and the flat views that make MPI messages free of packing."""
+
+import numpy as np
+import pytest
+import torch
+
+from a3c.config import Config
+from a3c.master import make_optimizer
+from a3c.model import ActorCritic, flatten_parameters, num_parameters
+
+
+def test_a3c_network_shape():
+    model = ActorCritic((4, 96, 96), 4, "a3c", 256)
+    # 96 -(8, stride 4)-> 23 -(4, stride 2)-> 10, so the dense layer sees 32 * 10 * 10 inputs.
+    assert model.dense[0].in_features == 32 * 10 * 10
+    logits, value = model(torch.zeros(3, 4, 96, 96, dtype=torch.uint8))
+    assert logits.shape == (3, 4) and value.shape == (3,)
+    assert ActorCritic((4, 96, 96), 5, "nature", 512)(torch.zeros(1, 4, 96, 96))[0].shape == (1, 5)
+
+
+def test_initial_policy_is_near_uniform():
+    torch.manual_seed(0)
+    logits, _ = ActorCritic((4, 96, 96), 4)(torch.randint(0, 256, (8, 4, 96, 96), dtype=torch.uint8))
+    probs = torch.softmax(logits, -1)
+    assert torch.allclose(probs, torch.full_like(probs, 0.25), atol=0.02)
+
+
+def test_flat_views_follow_backward_and_optimizer_step():
+    torch.manual_seed(0)
+    model = ActorCritic((4, 96, 96), 4)
+    before = torch.nn.utils.parameters_to_vector(model.parameters()).detach().clone()
+    n = num_parameters(model)
+    params, grads = np.empty(n, np.float32), np.full(n, np.nan, np.float32)
+    flatten_parameters(model, params, grads)
+    assert np.array_equal(params, before.numpy())  # values kept, now living in the buffer
+    assert not np.isnan(grads).any()
+
+    out = model(torch.randint(0, 256, (2, 4, 96, 96), dtype=torch.uint8))
+    (out[0].sum() + out[1].sum()).backward()
+    expected = torch.nn.utils.parameters_to_vector([p.grad for p in model.parameters()])
+    assert np.array_equal(grads, expected.numpy()) and np.abs(grads).sum() > 0
+
+    optimizer = make_optimizer(Config(), model.parameters())
+    optimizer.step()
+    after = torch.nn.utils.parameters_to_vector(model.parameters()).detach()
+    assert np.array_equal(params, after.numpy()) and not torch.equal(after, before)
+
+
+def test_flatten_rejects_wrong_size():
+    model = ActorCritic((4, 96, 96), 4)
+    with pytest.raises(ValueError, match="floats"):
+        flatten_parameters(model, np.empty(3, np.float32), np.empty(3, np.float32))

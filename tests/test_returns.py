@@ -1,0 +1,86 @@
+"""n-step returns, and which bootstrap a rollout uses at termination, truncation and mid-episode."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.wrappers import RecordEpisodeStatistics, RepeatAction
+
+import envs
+from a3c.config import Config
+from a3c.worker import Rollout, nstep_returns
+
+
+def test_nstep_returns_by_hand():
+    # R2 = 3 + 0.9 * 10 = 12;  R1 = 2 + 0.9 * 12 = 12.8;  R0 = 1 + 0.9 * 12.8 = 12.52
+    np.testing.assert_allclose(nstep_returns(np.array([1.0, 2.0, 3.0]), 10.0, 0.9), [12.52, 12.8, 12.0], rtol=1e-6)
+
+
+def test_nstep_returns_terminal_bootstrap_zero():
+    # With bootstrap 0 and gamma 0.5: R2 = 4, R1 = 2 + 2 = 4, R0 = 0 + 2 = 2
+    np.testing.assert_allclose(nstep_returns(np.array([0.0, 2.0, 4.0]), 0.0, 0.5), [2.0, 4.0, 4.0])
+
+
+def test_nstep_returns_gamma_one_is_plain_sum():
+    np.testing.assert_allclose(nstep_returns(np.ones(5), 0.0, 1.0), [5, 4, 3, 2, 1])
+
+
+class ScriptedEnv(gym.Env):
+    """Reward 1 per frame; obs carries the frame index; ends after `length` frames by `ending`."""
+
+    observation_space = gym.spaces.Box(0, 255, (4, 96, 96), np.uint8)
+    action_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+
+    def __init__(self, length: int, ending: str):
+        self.length, self.ending = length, ending
+
+    def obs(self):
+        return np.full((4, 96, 96), self.t, np.uint8)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        done = self.t >= self.length
+        return self.obs(), 1.0, done and self.ending == "terminated", done and self.ending == "truncated", {}
+
+
+def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0):
+    def make(cfg, **kwargs):
+        return lambda: RepeatAction(
+            envs.DiscreteActions(RecordEpisodeStatistics(ScriptedEnv(length, ending)), envs.ACTION_SETS["default"]),
+            repeat,
+        )
+
+    monkeypatch.setattr(envs, "make_env_from_config", make)
+    cfg = Config(n_steps=n_steps, action_repeat=repeat, gamma=0.5, reward_scale=0.5, value_coef=1.0)
+    rollout = Rollout(cfg, rank=1)
+    # A critic that says V(s) = value everywhere makes the bootstrap visible in the value loss.
+    with torch.no_grad():
+        rollout.model.critic.weight.zero_()
+        rollout.model.critic.bias.fill_(value)
+    return rollout
+
+
+@pytest.mark.parametrize(
+    "ending, terminated, bootstrap", [("terminated", True, 0.0), ("truncated", False, 7.0), ("running", False, 7.0)]
+)
+def test_rollout_bootstrap(monkeypatch, ending, terminated, bootstrap):
+    # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
+    rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
+    obs, actions, rewards, term, frames, episodes = rollout.collect()
+    steps = 3 if ending != "running" else 5
+    assert len(actions) == steps and term is terminated
+    assert frames == (5 if ending != "running" else 10)
+    np.testing.assert_allclose(rewards, [1.0] * (steps - 1) + [0.5 if ending != "running" else 1.0])
+    # The bootstrap state is the real last state (frame 5), not the state after the automatic reset.
+    assert obs[-1, 0, 0, 0] == (5 if ending != "running" else 10)
+    if ending != "running":
+        assert episodes == [(5.0, 5)]  # raw reward and raw frames, not scaled
+        assert rollout.obs[0, 0, 0] == 0  # the env was reset for the next rollout
+    _, value_loss, _, _ = rollout.gradient(obs, actions, rewards, term)
+    expected = nstep_returns(rewards, bootstrap, 0.5)
+    assert value_loss == pytest.approx(np.mean((expected - 7.0) ** 2), rel=1e-5)

@@ -90,6 +90,13 @@ def summarize(returns: list[float], lengths: list[int], seed: int, checkpoint: P
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     import torch
+
+    if args.video:
+        try:
+            import moviepy  # noqa: F401  (RecordVideo needs it, and fails late without it)
+        except ImportError:
+            print("a3c.evaluate: error: --video needs moviepy: pip install 'a3c-carracing[video]'", file=sys.stderr)
+            return 2
     from mpi4py import MPI
 
     from a3c.checkpoint import CheckpointError, load_model

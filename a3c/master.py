@@ -85,10 +85,9 @@ class Master:
         self.updates += 1
         return True
 
-    def account(self, msg: comm.GradientMessage) -> None:
+    def account(self, msg: comm.GradientMessage, lag: int) -> None:
         ints, h = msg.ints, msg.header
         self.global_step += int(ints[comm.G_FRAMES])
-        lag = self.updates - int(ints[comm.G_VERSION])
         self.monitor.record_update(
             float(h[comm.G_POLICY_LOSS]),
             float(h[comm.G_VALUE_LOSS]),
@@ -144,8 +143,10 @@ class Master:
                     self.reply(i, comm.CMD_STOP)
                     receiving[i] = MPI.REQUEST_NULL
                 else:
+                    # Updates other workers applied since this gradient's parameters were sent.
+                    lag = self.updates - int(msg.ints[comm.G_VERSION])
                     self.apply(msg)
-                    self.account(msg)
+                    self.account(msg, lag)
                     msg.payload[:] = np.nan
                     self.reply(i, comm.CMD_TRAIN)
                     receiving[i] = self.listen(i)

@@ -1,6 +1,8 @@
 """End to end: a real `mpirun -n 3` trains for a few thousand frames, then a3c.evaluate scores it."""
 
 import json
+import subprocess
+import sys
 
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -9,35 +11,15 @@ from a3c.checkpoint import load_model
 from a3c.model import build_model
 
 TAGS = {
-    "charts/episodic_return",
-    "charts/episodic_length",
-    "charts/fps",
-    "charts/learning_rate",
-    "losses/policy_loss",
-    "losses/value_loss",
-    "losses/entropy",
-    "losses/grad_norm",
-}
+    "charts/episodic_return", "charts/episodic_length", "charts/fps", "charts/learning_rate",
+    "losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/grad_norm",
+}  # fmt: skip
 
 
 def test_train_then_evaluate(mpirun, tmp_path):
     run_dir = tmp_path / "run"
-    result = mpirun(
-        3,
-        "-m",
-        "a3c.train",
-        "--total-steps",
-        "2200",
-        "--run-dir",
-        str(run_dir),
-        "--log-interval",
-        "1",
-        "--seed",
-        "3",
-        "--return-window",
-        "2",
-        timeout=600,
-    )
+    args = f"--total-steps 2200 --run-dir {run_dir} --log-interval 1 --seed 3 --return-window 2".split()
+    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "done:" in result.stdout
 
@@ -52,6 +34,7 @@ def test_train_then_evaluate(mpirun, tmp_path):
     assert config["config"]["total_steps"] == 2200 and config["seeds"]["workers"] == {"1": 10_003, "2": 20_003}
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["global_step"] == state["global_step"]
+    assert 0 <= summary["master_cpu_share"] <= 1
 
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 0})
     events.Reload()
@@ -60,24 +43,21 @@ def test_train_then_evaluate(mpirun, tmp_path):
     steps = [e.step for e in events.Scalars("charts/episodic_return")]
     assert steps == sorted(steps) and steps[-1] <= state["global_step"]
 
-    out = tmp_path / "eval.json"
-    result = mpirun(
-        2,
-        "-m",
-        "a3c.evaluate",
-        str(run_dir / "checkpoints" / "last.pt"),
-        "--episodes",
-        "2",
-        "--json",
-        str(out),
-        timeout=600,
-    )
+    out, video = tmp_path / "eval.json", tmp_path / "video"
+    args = f"{run_dir / 'checkpoints' / 'last.pt'} --episodes 2 --json {out} --video {video} --video-episodes 1"
+    result = mpirun(2, "-m", "a3c.evaluate", *args.split(), timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     ev = json.loads(out.read_text())
     assert ev["episodes"] == 2 and len(ev["returns"]) == 2 and ev["seed"] == 1_000_000
     assert ev["min"] <= ev["mean"] <= ev["max"] and ev["std"] >= 0
     assert all(-150 < r < 1000 for r in ev["returns"])
     assert "± " in result.stdout
+    assert len(list(video.glob("*.mp4"))) == 1
+
+    cmd = [sys.executable, "-m", "a3c.plot", str(run_dir), "--window", "2", "--eval", str(out)]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr
+    assert (run_dir / "curve.png").stat().st_size > 0 and out.with_suffix(".png").stat().st_size > 0
 
 
 def test_existing_run_dir_is_not_overwritten(mpirun, tmp_path):

@@ -1,0 +1,94 @@
+"""Learning-curve and score PNGs from a run's tensorboard events (needs the `plot` extra: matplotlib).
+
+python -m a3c.plot RUN_DIR [--out curve.png] [--eval eval.json --hist scores.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def episode_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(frames, seconds since the first event, return) of every training episode."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    events.Reload()
+    if "charts/episodic_return" not in events.Tags()["scalars"]:
+        raise ValueError(f"{run_dir}: no charts/episodic_return in its tensorboard events")
+    points = events.Scalars("charts/episodic_return")
+    start = min(e.wall_time for e in events.Scalars("charts/fps")) if "charts/fps" in events.Tags()["scalars"] else 0
+    frames = np.array([p.step for p in points], dtype=np.float64)
+    seconds = np.array([p.wall_time for p in points]) - (start or points[0].wall_time)
+    return frames, seconds, np.array([p.value for p in points])
+
+
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    n = np.minimum(np.arange(1, len(x) + 1), window)
+    return (c[1:] - c[np.arange(1, len(x) + 1) - n]) / n
+
+
+def plot_curve(run_dir: Path, out: Path, window: int = 100) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames, seconds, returns = episode_curve(run_dir)
+    smooth = moving_average(returns, window)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, x, label in ((axes[0], frames / 1e6, "env frames (millions)"), (axes[1], seconds / 3600, "hours")):
+        ax.plot(x, returns, ".", ms=2, alpha=0.3, color="tab:blue", label="episode")
+        ax.plot(x, smooth, color="tab:red", label=f"mean of last {window}")
+        ax.axhline(-30, color="gray", ls=":", lw=1, label="random policy (about -30)")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("raw episode return")
+    axes[0].legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"{run_dir.name}: {len(returns)} training episodes")
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+
+
+def plot_scores(eval_json: Path, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ev = json.loads(eval_json.read_text())
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(ev["returns"], bins=20, color="tab:blue")
+    ax.set_xlabel("return")
+    ax.set_ylabel("episodes")
+    ax.set_title(f"{ev['episodes']} test episodes: {ev['mean']:.0f} ± {ev['std']:.0f}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="a3c.plot", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--out", type=Path, default=None, help="curve PNG (default RUN_DIR/curve.png)")
+    p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
+    p.add_argument("--eval", type=Path, default=None, help="an a3c.evaluate JSON to histogram")
+    p.add_argument("--hist", type=Path, default=None, help="score histogram PNG (default next to --eval)")
+    args = p.parse_args(argv)
+    try:
+        plot_curve(args.run_dir, args.out or args.run_dir / "curve.png", args.window)
+        if args.eval:
+            plot_scores(args.eval, args.hist or args.eval.with_suffix(".png"))
+    except (ValueError, OSError, KeyError) as e:
+        print(f"a3c.plot: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

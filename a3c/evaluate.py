@@ -30,6 +30,7 @@ def parse_args(argv):
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode; episode i uses seed+i")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--sample", action="store_true", help="sample actions from the policy instead of taking argmax")
+    p.add_argument("--random", action="store_true", help="uniform random actions: the baseline to beat")
     p.add_argument("--video", type=Path, default=None, help="record the first episodes of rank 0 here (mp4)")
     p.add_argument("--video-episodes", type=int, default=3, help="episodes to record with --video")
     args = p.parse_args(argv)
@@ -56,26 +57,32 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3):
     )()
 
 
-def run_episode(env, model, seed: int, sample: bool) -> tuple[float, int]:
+def run_episode(env, model, seed: int, policy: str) -> tuple[float, int]:
     import torch
 
+    # Everything random is seeded per episode, so the scores do not depend on how many ranks share the work.
     obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    torch.manual_seed(seed)
     while True:
-        with torch.no_grad():
-            action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=not sample)
+        if policy == "random":
+            action = env.action_space.sample()
+        else:
+            with torch.no_grad():
+                action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=policy == "greedy")
         obs, _, terminated, truncated, info = env.step(int(action))
         if terminated or truncated:
             return float(info["episode"]["r"]), int(info["episode"]["l"])
 
 
-def summarize(returns: list[float], lengths: list[int], seed: int, checkpoint: Path, sample: bool) -> dict:
+def summarize(returns: list[float], lengths: list[int], seed: int, checkpoint: Path, policy: str) -> dict:
     import numpy as np
 
     r = np.asarray(returns, dtype=np.float64)
     return {
         "checkpoint": str(checkpoint),
         "env_id": "CarRacing-v3",
-        "policy": "sample" if sample else "greedy",
+        "policy": policy,
         "episodes": len(r),
         "seed": seed,
         "mean": float(r.mean()),
@@ -110,7 +117,7 @@ def main(argv=None) -> int:
             print(f"a3c.evaluate: error: {e}", file=sys.stderr)
         return 2
     model.eval()
-    torch.manual_seed(args.seed + world.rank)
+    policy = "random" if args.random else "sample" if args.sample else "greedy"
     env = make_eval_env(cfg, args.video if world.rank == 0 else None, args.video_episodes)
     mine = list(range(world.rank, args.episodes, world.size))
     results: dict[int, tuple[float, int]] = {}
@@ -127,7 +134,7 @@ def main(argv=None) -> int:
         )
 
     for index in mine:
-        ret, length = run_episode(env, model, args.seed + index, args.sample)
+        ret, length = run_episode(env, model, args.seed + index, policy)
         if world.rank == 0:
             progress(index, ret, length)
             while world.iprobe(source=MPI.ANY_SOURCE, tag=TAG_RESULT):
@@ -137,10 +144,13 @@ def main(argv=None) -> int:
     env.close()
     if world.rank == 0:
         while len(results) < args.episodes:
-            progress(*world.recv(source=MPI.ANY_SOURCE, tag=TAG_RESULT))
+            if world.iprobe(source=MPI.ANY_SOURCE, tag=TAG_RESULT):
+                progress(*world.recv(source=MPI.ANY_SOURCE, tag=TAG_RESULT))
+            else:
+                time.sleep(0.05)  # a blocking recv would spin a core the other ranks need
         order = sorted(results)
         summary = summarize(
-            [results[i][0] for i in order], [results[i][1] for i in order], args.seed, args.checkpoint, args.sample
+            [results[i][0] for i in order], [results[i][1] for i in order], args.seed, args.checkpoint, policy
         )
         print(
             f"CarRacing-v3 over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "

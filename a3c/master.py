@@ -122,56 +122,60 @@ class Master:
     def save(self, name: str) -> None:
         checkpoint.save(self.run_dir / "checkpoints" / name, self.state())
 
+    def handle(self, i: int, status: MPI.Status) -> bool:
+        """Apply worker i's gradient and send it fresh parameters; False once it has been told to stop."""
+        msg = self.inbox[i]
+        if comm.received_floats(status) != len(msg.buf):
+            raise RuntimeError(f"rank {self.workers[i]} sent {comm.received_floats(status)} floats, not {len(msg.buf)}")
+        if self.global_step >= self.cfg.total_steps:
+            self.reply(i, comm.CMD_STOP)
+            return False
+        # Updates other workers applied since this gradient's parameters were sent.
+        lag = self.updates - int(msg.ints[comm.G_VERSION])
+        self.apply(msg)
+        self.account(msg, lag)
+        msg.payload[:] = np.nan
+        self.reply(i, comm.CMD_TRAIN)
+        return True
+
+    def periodic(self, now: float, final: bool = False) -> None:
+        """Checkpoint and log on their own clocks; cheap enough to call after every message."""
+        cfg = self.cfg
+        if final or now - self.last_checkpoint >= cfg.checkpoint_interval:
+            self.save("last.pt")
+            self.last_checkpoint = now
+        if final or self.monitor.due(now):
+            cpu, wall = time.process_time(), time.monotonic()
+            cpu0, wall0, busy0 = self.marks
+            extra = {
+                "perf/master_cpu": (cpu - cpu0) / max(wall - wall0, 1e-9),
+                "perf/master_busy": (self.busy - busy0) / max(wall - wall0, 1e-9),
+                "health/rejected_gradients": self.rejected,
+            }
+            self.marks = (cpu, wall, self.busy)
+            lr = learning_rate(cfg, self.global_step)
+            self.monitor.log(self.global_step, self.updates, self.episodes, lr, extra, self.best_return)
+
     def run(self) -> dict:
-        cfg, poll = self.cfg, self.cfg.poll_interval
+        poll = self.cfg.poll_interval
         for i in range(len(self.workers)):
             self.reply(i, comm.CMD_TRAIN)
         receiving = [self.listen(i) for i in range(len(self.workers))]
         status = MPI.Status()
-        start = last_ckpt = time.monotonic()
-        cpu_start, busy = time.process_time(), 0.0
-        cpu_mark, wall_mark, busy_mark = cpu_start, start, 0.0
-        expected = comm.GRAD_HEADER + len(self.params)
+        start = self.last_checkpoint = time.monotonic()
+        cpu_start, self.busy = time.process_time(), 0.0
+        self.marks = (cpu_start, start, 0.0)
         while any(r != MPI.REQUEST_NULL for r in receiving):
             i = comm.wait_any(receiving, poll, timeout=0.5, status=status)
             if i is not None:
                 t0 = time.perf_counter()
-                msg = self.inbox[i]
-                if comm.received_floats(status) != expected:
-                    raise RuntimeError(f"rank {self.workers[i]} sent {comm.received_floats(status)} floats")
-                if self.global_step >= cfg.total_steps:
-                    self.reply(i, comm.CMD_STOP)
-                    receiving[i] = MPI.REQUEST_NULL
-                else:
-                    # Updates other workers applied since this gradient's parameters were sent.
-                    lag = self.updates - int(msg.ints[comm.G_VERSION])
-                    self.apply(msg)
-                    self.account(msg, lag)
-                    msg.payload[:] = np.nan
-                    self.reply(i, comm.CMD_TRAIN)
-                    receiving[i] = self.listen(i)
-                busy += time.perf_counter() - t0
-            now = time.monotonic()
-            if now - last_ckpt >= cfg.checkpoint_interval:
-                self.save("last.pt")
-                last_ckpt = now
-            if self.monitor.due(now):
-                cpu, wall = time.process_time(), time.monotonic()
-                extra = {
-                    "perf/master_cpu": (cpu - cpu_mark) / max(wall - wall_mark, 1e-9),
-                    "perf/master_busy": (busy - busy_mark) / max(wall - wall_mark, 1e-9),
-                    "health/rejected_gradients": self.rejected,
-                }
-                cpu_mark, wall_mark, busy_mark = cpu, wall, busy
-                lr = learning_rate(cfg, self.global_step)
-                self.monitor.log(self.global_step, self.updates, self.episodes, lr, extra, self.best_return)
+                receiving[i] = self.listen(i) if self.handle(i, status) else MPI.REQUEST_NULL
+                self.busy += time.perf_counter() - t0
+            self.periodic(time.monotonic())
         for request in self.sending:
             comm.wait(request, poll)
-        self.save("last.pt")
         wall = time.monotonic() - start
-        self.monitor.log(
-            self.global_step, self.updates, self.episodes, learning_rate(cfg, self.global_step), {}, self.best_return
-        )
+        self.periodic(time.monotonic(), final=True)
         self.monitor.close()
         return {
             "global_step": self.global_step,
@@ -180,7 +184,8 @@ class Master:
             "wall_seconds": wall,
             "fps": self.global_step / wall,
             "master_cpu_share": (time.process_time() - cpu_start) / wall,
-            "master_busy_share": busy / wall,
+            "master_busy_share": self.busy / wall,
+            "master_ms_per_gradient": 1000 * self.busy / max(self.updates, 1),
             "rejected_gradients": self.rejected,
             "best_return": self.best_return,
             "mean_return": self.monitor.mean_return(),

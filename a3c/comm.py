@@ -96,12 +96,3 @@ def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: M
 
 def received_floats(status: MPI.Status) -> int:
     return status.Get_count(MPI.FLOAT)
-
-
-def exit_cleanly(code: int):
-    """Exit with `code`, finalizing MPI first so mpi4py's runner does not turn a refusal into MPI_Abort."""
-    import sys
-
-    if code and MPI.Is_initialized() and not MPI.Is_finalized():
-        MPI.Finalize()
-    sys.exit(code)

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from a3c import exit_with
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 DEFAULT_SEED = 1_000_000  # training seeds are seed + 10000 * rank, far below this for any sane rank count
@@ -166,9 +168,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    if code and "mpi4py.MPI" in sys.modules:
-        from a3c.comm import exit_cleanly
-
-        exit_cleanly(code)
-    sys.exit(code)
+    exit_with(main())

@@ -8,6 +8,7 @@ import sys
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from a3c import exit_with
 from a3c.config import ConfigError, build_parser, check_run_dir, parse_args, write_config
 
 
@@ -72,9 +73,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    if code and "mpi4py.MPI" in sys.modules:
-        from a3c.comm import exit_cleanly
-
-        exit_cleanly(code)
-    sys.exit(code)
+    exit_with(main())

@@ -72,6 +72,7 @@ class Monitor:
             w.add_scalar(tag, value, step)
         self.updates.clear()
         self.lags.clear()
+        w.flush()  # so `tensorboard --logdir runs` shows the run as it goes, not two minutes late
         self.last_time, self.last_frames = now, step
         self.console(step, fps, updates, episodes, best, now)
 

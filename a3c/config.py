@@ -42,8 +42,8 @@ class Config:
     """episodes in the moving-average return that picks best.pt"""
 
     # Environment
-    env_id: str = "CarRacing-v3"
-    """gymnasium id of the environment"""
+    env_id: Literal["FastCarRacing-v0", "CarRacing-v3"] = "FastCarRacing-v0"
+    """FastCarRacing-v0 is pixel-identical to CarRacing-v3 and skips drawing the frames an action repeat hides"""
     action_repeat: int = 4
     """env frames each agent action is held for; rewards are summed over them"""
     frame_stack: int = 4

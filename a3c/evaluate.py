@@ -32,6 +32,11 @@ def parse_args(argv):
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode; episode i uses seed+i")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--sample", action="store_true", help="sample actions from the policy instead of taking argmax")
+    p.add_argument(
+        "--fast",
+        action="store_true",
+        help="score on FastCarRacing-v0 (pixel-identical, faster) instead of the stock env",
+    )
     p.add_argument("--random", action="store_true", help="uniform random actions: the baseline to beat")
     p.add_argument("--video", type=Path, default=None, help="record the first episodes of rank 0 here (mp4)")
     p.add_argument("--video-episodes", type=int, default=3, help="episodes to record with --video")
@@ -45,12 +50,12 @@ def parse_args(argv):
     return args
 
 
-def make_eval_env(cfg, video_dir=None, video_episodes=3):
-    """The stock env with the agent's observation/action wrappers and nothing else."""
+def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False):
+    """The stock env (or its pixel-identical fast twin) with the agent's observation/action wrappers only."""
     import envs
 
     return envs.make_env(
-        "CarRacing-v3",
+        envs.FAST_ID if fast else envs.STOCK_ID,
         cfg.action_set,
         cfg.action_repeat,
         cfg.frame_stack,
@@ -77,13 +82,13 @@ def run_episode(env, model, seed: int, policy: str) -> tuple[float, int]:
             return float(info["episode"]["r"]), int(info["episode"]["l"])
 
 
-def summarize(returns: list[float], lengths: list[int], seed: int, checkpoint: Path, policy: str) -> dict:
+def summarize(returns, lengths, seed: int, checkpoint: Path, policy: str, env_id: str) -> dict:
     import numpy as np
 
     r = np.asarray(returns, dtype=np.float64)
     return {
         "checkpoint": str(checkpoint),
-        "env_id": "CarRacing-v3",
+        "env_id": env_id,
         "policy": policy,
         "episodes": len(r),
         "seed": seed,
@@ -120,7 +125,7 @@ def main(argv=None) -> int:
         return 2
     model.eval()
     policy = "random" if args.random else "sample" if args.sample else "greedy"
-    env = make_eval_env(cfg, args.video if world.rank == 0 else None, args.video_episodes)
+    env = make_eval_env(cfg, args.video if world.rank == 0 else None, args.video_episodes, args.fast)
     mine = list(range(world.rank, args.episodes, world.size))
     results: dict[int, tuple[float, int]] = {}
     start = time.monotonic()
@@ -151,11 +156,11 @@ def main(argv=None) -> int:
             else:
                 time.sleep(0.05)  # a blocking recv would spin a core the other ranks need
         order = sorted(results)
-        summary = summarize(
-            [results[i][0] for i in order], [results[i][1] for i in order], args.seed, args.checkpoint, policy
-        )
+        env_id = env.unwrapped.spec.id
+        returns, lengths = [results[i][0] for i in order], [results[i][1] for i in order]
+        summary = summarize(returns, lengths, args.seed, args.checkpoint, policy, env_id)
         print(
-            f"CarRacing-v3 over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "
+            f"{env_id} over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "
             f"(min {summary['min']:.1f}, max {summary['max']:.1f})",
             flush=True,
         )

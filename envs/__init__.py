@@ -1,23 +1,27 @@
-"""CarRacing as the agent sees it: gymnasium's env plus the agent's observation and action wrappers.
+"""CarRacing as the agent sees it: the env plus the agent's observation and action wrappers.
 
-Wrapper order matters. RecordEpisodeStatistics sits directly on the stock env, so episode returns and lengths
-are the raw reward and raw frames whatever wraps it. Grayscale and stacking come after the action repeat, so
-only the frame the agent sees is converted.
+Two envs give the same game. `CarRacing-v3` is gymnasium's stock env; `FastCarRacing-v0` (envs/car_racing.py)
+is pixel-identical to it and holds the action repeat inside, so skipped frames are simulated but not drawn.
+
+Wrapper order matters. `EpisodeFrames` sits directly on the env, so episode returns are the raw reward and
+lengths are frames, whatever wraps it. Grayscale and stacking come after the action repeat, so only the frame
+the agent sees is converted.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.wrappers import (
-    FrameStackObservation,
-    GrayscaleObservation,
-    RecordEpisodeStatistics,
-    RecordVideo,
-    RepeatAction,
-)
+from gymnasium.wrappers import FrameStackObservation, GrayscaleObservation, RecordVideo, RepeatAction
+
+STOCK_ID = "CarRacing-v3"
+FAST_ID = "FastCarRacing-v0"
+
+# Frame-level time limit, exact for every action repeat; the same 1000 frames as CarRacing-v3's TimeLimit.
+gym.register(FAST_ID, entry_point="envs.car_racing:FastCarRacing", kwargs={"max_episode_frames": 1000})
 
 # (steer, gas, brake) for each discrete action.
 ACTION_SETS: dict[str, tuple[tuple[float, float, float], ...]] = {
@@ -39,8 +43,32 @@ class DiscreteActions(gym.ActionWrapper):
         return self.actions[int(action)]
 
 
+class EpisodeFrames(gym.Wrapper):
+    """At an episode's end, info["episode"] = {"r": raw return, "l": frames, "t": seconds}.
+
+    Like gymnasium's RecordEpisodeStatistics, but it counts `info["frames"]` frames for a step that reports
+    them (FastCarRacing with its repeat inside), so "l" is frames on both envs.
+    """
+
+    def reset(self, **kwargs):
+        self.episode_return, self.episode_frames, self.start = 0.0, 0, time.perf_counter()
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.episode_return += float(reward)
+        self.episode_frames += int(info.get("frames", 1))
+        if terminated or truncated:
+            info["episode"] = {
+                "r": self.episode_return,
+                "l": self.episode_frames,
+                "t": round(time.perf_counter() - self.start, 6),
+            }
+        return obs, reward, terminated, truncated, info
+
+
 def make_env(
-    env_id: str = "CarRacing-v3",
+    env_id: str = FAST_ID,
     action_set: str = "default",
     action_repeat: int = 4,
     frame_stack: int = 4,
@@ -51,12 +79,15 @@ def make_env(
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started."""
 
     def thunk() -> gym.Env:
-        env = gym.make(env_id, continuous=True, render_mode="rgb_array" if video_dir else render_mode)
+        render = "rgb_array" if video_dir else render_mode
+        fast = env_id == FAST_ID
+        kwargs = {"action_repeat": action_repeat} if fast else {}
+        env = gym.make(env_id, continuous=True, render_mode=render, **kwargs)
         if video_dir:
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
-        env = RecordEpisodeStatistics(env)
+        env = EpisodeFrames(env)
         env = DiscreteActions(env, ACTION_SETS[action_set])
-        if action_repeat > 1:
+        if action_repeat > 1 and not fast:
             env = RepeatAction(env, action_repeat)
         env = GrayscaleObservation(env, keep_dim=False)
         env = FrameStackObservation(env, frame_stack)

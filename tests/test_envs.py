@@ -20,7 +20,7 @@ def test_discrete_actions_map_to_the_default_set():
 
 def test_wrapped_env_sums_raw_rewards_of_the_stock_env():
     # 60 agent steps at action repeat 4 are 240 stock frames with the same action held.
-    wrapped = envs.make_env(action_repeat=4, frame_stack=4)()
+    wrapped = envs.make_env(envs.STOCK_ID, action_repeat=4, frame_stack=4)()
     stock = gym.make("CarRacing-v3")
     obs, _ = wrapped.reset(seed=3)
     stock.reset(seed=3)
@@ -37,7 +37,7 @@ def test_wrapped_env_sums_raw_rewards_of_the_stock_env():
 
 
 def test_episode_statistics_are_raw_frames_and_reward():
-    env = envs.make_env(action_repeat=8)()
+    env = envs.make_env(envs.STOCK_ID, action_repeat=8)()
     env.reset(seed=0)
     total, steps = 0.0, 0
     while True:
@@ -50,7 +50,7 @@ def test_episode_statistics_are_raw_frames_and_reward():
 
 
 def test_evaluation_env_is_stock_carracing_with_no_reward_wrappers():
-    cfg = Config(env_id="SomethingElse-v0", reward_scale=0.001, action_repeat=2)
+    cfg = Config(env_id="FastCarRacing-v0", reward_scale=0.001, action_repeat=2)
     env = make_eval_env(cfg)
     assert type(env.unwrapped) is CarRacing and env.unwrapped.spec.id == "CarRacing-v3"
     layer = env
@@ -61,9 +61,35 @@ def test_evaluation_env_is_stock_carracing_with_no_reward_wrappers():
             "GrayscaleObservation",
             "RepeatAction",
             "DiscreteActions",
-            "RecordEpisodeStatistics",
+            "EpisodeFrames",
             "TimeLimit",
             "OrderEnforcing",
             "PassiveEnvChecker",
         }, type(layer).__name__
+        layer = layer.env
+
+
+def test_fast_and_stock_evaluation_give_the_same_returns():
+    import torch
+
+    from a3c.evaluate import run_episode
+    from a3c.model import ActorCritic
+
+    torch.manual_seed(0)
+    model = ActorCritic((4, 96, 96), 4)
+    cfg = Config(action_repeat=4)
+    for policy, seed in (("greedy", 1_000_000), ("sample", 1_000_001)):
+        stock = run_episode(make_eval_env(cfg), model, seed, policy)
+        fast = run_episode(make_eval_env(cfg, fast=True), model, seed, policy)
+        assert stock == fast, (policy, stock, fast)
+
+
+def test_training_env_defaults_to_fast_with_repeat_inside():
+    from envs.car_racing import FastCarRacing
+
+    env = envs.make_env_from_config(Config(action_repeat=4))()
+    assert isinstance(env.unwrapped, FastCarRacing) and env.unwrapped.action_repeat == 4
+    layer = env
+    while layer is not env.unwrapped:
+        assert not isinstance(layer, gym.wrappers.RepeatAction), "the repeat must not be applied twice"
         layer = layer.env

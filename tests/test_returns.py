@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from gymnasium.wrappers import RecordEpisodeStatistics, RepeatAction
+from gymnasium.wrappers import RepeatAction
 
 import envs
 from a3c.config import Config
@@ -51,7 +51,7 @@ class ScriptedEnv(gym.Env):
 def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0):
     def make(cfg, **kwargs):
         return lambda: RepeatAction(
-            envs.DiscreteActions(RecordEpisodeStatistics(ScriptedEnv(length, ending)), envs.ACTION_SETS["default"]),
+            envs.DiscreteActions(envs.EpisodeFrames(ScriptedEnv(length, ending)), envs.ACTION_SETS["default"]),
             repeat,
         )
 

@@ -1,0 +1,247 @@
+"""FastCarRacing: gymnasium's CarRacing, pixel for pixel, without the work nobody looks at.
+
+Stock `step()` spends ~97% of its time drawing: it transforms all ~800 road and grass polygons one vertex at a
+time in Python (to throw ~95% of them away as off screen), loads a font, and draws a frame even when an action
+repeat discards it. This subclass keeps every line of stock physics, reward and drawing code, and changes only
+what is skipped:
+
+- frames inside an action repeat are simulated but not drawn, unless the episode ends on them;
+- polygons are pre-culled in numpy with a safety margin, and the survivors go through stock's own
+  `_draw_colored_polygon`, which transforms them exactly as before and re-applies its exact test. The drawn set,
+  order and coordinates are therefore stock's, and so are the pixels.
+
+Whether that holds for the installed gymnasium is checked by tests/test_car_racing.py against the stock class;
+`VERIFIED_GYMNASIUM` is the version those tests were last run on.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium
+import numpy as np
+import pygame
+from gymnasium.envs.box2d import car_racing as stock
+from gymnasium.envs.box2d.car_racing import CarRacing
+from pygame import gfxdraw
+
+VERIFIED_GYMNASIUM = "1.4.0"
+if gymnasium.__version__ != VERIFIED_GYMNASIUM:
+    warnings.warn(
+        f"FastCarRacing was verified pixel-identical against gymnasium {VERIFIED_GYMNASIUM}, this is "
+        f"{gymnasium.__version__}: run `pytest tests/test_car_racing.py` before trusting it",
+        stacklevel=2,
+    )
+
+_RIGHT_ANGLE_TOLERANCE = 1e-5  # pygame's special case reaches ~1e-6 rad
+# Pixels an anti-aliased outline may reach beyond a polygon's bounding box, with room to spare.
+_EDGE_MARGIN = 3.0
+
+
+def _grass_polygons() -> np.ndarray:
+    """The 400 grass patches stock rebuilds every frame, in its order: (400, 4, 2)."""
+    d = stock.GRASS_DIM
+    return np.array(
+        [
+            [(d * x + d, d * y), (d * x, d * y), (d * x, d * y + d), (d * x + d, d * y + d)]
+            for x in range(-20, 20, 2)
+            for y in range(-20, 20, 2)
+        ],
+        dtype=np.float64,
+    )
+
+
+_GRASS = _grass_polygons()
+_FIELD = [
+    (stock.PLAYFIELD, stock.PLAYFIELD),
+    (stock.PLAYFIELD, -stock.PLAYFIELD),
+    (-stock.PLAYFIELD, -stock.PLAYFIELD),
+    (-stock.PLAYFIELD, stock.PLAYFIELD),
+]
+
+
+def _rotation(angle: float) -> tuple[float, float] | None:
+    """(cos, sin) exactly as pygame's Vector2.rotate_rad computes them, or None near a right angle.
+
+    pygame reduces the angle with fmod and calls libm's cos and sin, as Python's math does, so numpy's
+    c*x - s*y then matches it bit for bit (checked in tests). Within ~1e-6 rad of a multiple of pi/2 pygame
+    substitutes exact 0 and 1; there the caller takes stock's own per-vertex path instead.
+    """
+    a = math.fmod(angle, 2 * math.pi)
+    if a < 0:
+        a += 2 * math.pi
+    if abs(math.remainder(a, math.pi / 2)) < _RIGHT_ANGLE_TOLERANCE:
+        return None
+    return math.cos(a), math.sin(a)
+
+
+def _project(polys: np.ndarray, zoom: float, translation, rotation) -> tuple[np.ndarray, np.ndarray]:
+    """Screen coordinates of every vertex, computed in stock's order of operations (so bit-identical)."""
+    c, s = rotation
+    x = (c * polys[..., 0] - s * polys[..., 1]) * zoom + translation[0]
+    y = (s * polys[..., 0] + c * polys[..., 1]) * zoom + translation[1]
+    return x, y
+
+
+def _visible(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the polygons that stock draws and that can change a pixel of the window.
+
+    Stock draws a polygon when any vertex lies in the window padded by MAX_SHAPE_DIM (~380 px); many of those
+    are wholly off screen and change nothing. With exact coordinates, this applies stock's test and then drops
+    polygons whose bounding box, widened by the anti-aliased edge, misses the window.
+    """
+    pad, w, h, m = stock.MAX_SHAPE_DIM, stock.WINDOW_W, stock.WINDOW_H, _EDGE_MARGIN
+    stock_draws = ((x >= -pad) & (x <= w + pad) & (y >= -pad) & (y <= h + pad)).any(axis=-1)
+    on_screen = (x.max(-1) >= -m) & (x.min(-1) <= w + m) & (y.max(-1) >= -m) & (y.min(-1) <= h + m)
+    return np.flatnonzero(stock_draws & on_screen)
+
+
+def _field_covers_window(zoom: float, translation, angle: float) -> bool:
+    """Whether the playfield square, on screen, contains the whole window with _EDGE_MARGIN to spare.
+
+    Maps the window's corners back to world coordinates (the inverse of stock's rotate, zoom, translate).
+    """
+    c, s = math.cos(-angle), math.sin(-angle)
+    limit = stock.PLAYFIELD - _EDGE_MARGIN * math.sqrt(2) / zoom
+    for sx in (-_EDGE_MARGIN, stock.WINDOW_W + _EDGE_MARGIN):
+        for sy in (-_EDGE_MARGIN, stock.WINDOW_H + _EDGE_MARGIN):
+            dx, dy = (sx - translation[0]) / zoom, (sy - translation[1]) / zoom
+            if abs(c * dx - s * dy) >= limit or abs(s * dx + c * dy) >= limit:
+                return False
+    return True
+
+
+class FastCarRacing(CarRacing):
+    """CarRacing with the action repeat inside the env.
+
+    `step(a)` equals `action_repeat` stock `step(a)` calls: the observation after the last of them, the sum of
+    their rewards, and an end at the first frame where stock would end. `info["frames"]` says how many frames
+    the step simulated. `max_episode_frames` truncates like stock's 1000-step TimeLimit, but in frames, so it
+    stays exact for any repeat; the registered ids set it, the class leaves it off like stock's class.
+    """
+
+    def __init__(self, action_repeat: int = 1, max_episode_frames: int | None = None, **kwargs):
+        if int(action_repeat) != action_repeat or action_repeat < 1:
+            raise ValueError(f"action_repeat must be a whole number >= 1, got {action_repeat!r}")
+        super().__init__(**kwargs)
+        self.action_repeat = int(action_repeat)
+        self.max_episode_frames = max_episode_frames
+        self.episode_frames = 0
+        self._skip_drawing = False
+        self._road_polys = np.zeros((0, 4, 2))
+        self._font = None
+        self._canvas = self._flipped = self._small = None
+        self._texts: dict[str, pygame.Surface] = {}
+
+    def reset(self, *, seed=None, options=None):
+        self.episode_frames = 0
+        self._skip_drawing = False
+        return super().reset(seed=seed, options=options)
+
+    def _create_track(self):
+        ok = super()._create_track()
+        if ok:
+            self._road_polys = np.array([poly for poly, _ in self.road_poly], dtype=np.float64).reshape(-1, 4, 2)
+        return ok
+
+    def step(self, action):
+        if action is None:  # stock reset() draws its first frame through step(None): one frame, not counted
+            return super().step(None)
+        total, frames = 0.0, 0
+        for i in range(self.action_repeat):
+            # Human mode shows every frame; otherwise only the returned frame is drawn.
+            self._skip_drawing = i < self.action_repeat - 1 and self.render_mode != "human"
+            obs, reward, terminated, truncated, info = super().step(action)
+            self.episode_frames += 1
+            frames += 1
+            total += float(reward)
+            if self.max_episode_frames is not None and self.episode_frames >= self.max_episode_frames:
+                truncated = True
+            if terminated or truncated:
+                break
+        self._skip_drawing = False
+        info["frames"] = frames
+        return obs, (total if self.action_repeat > 1 else reward), terminated, truncated, info
+
+    def _ends_this_frame(self) -> bool:
+        """Stock's end-of-episode tests, evaluated where stock draws: after physics, before the reward."""
+        if self.max_episode_frames is not None and self.episode_frames + 1 >= self.max_episode_frames:
+            return True
+        if self.tile_visited_count == len(self.track) or self.new_lap:
+            return True
+        x, y = self.car.hull.position
+        return abs(x) > stock.PLAYFIELD or abs(y) > stock.PLAYFIELD
+
+    def _render(self, mode: str):
+        if mode != "state_pixels" or "t" not in self.__dict__:
+            return super()._render(mode)
+        if self._skip_drawing and not self._ends_this_frame():
+            return self.state  # never returned: a later frame of this step replaces it
+        return self._render_state()
+
+    def _render_state(self):
+        """Stock's state_pixels drawing, step for step, with the font loaded once and score texts cached.
+
+        Stock loads the font file and renders the score for every frame; the score only changes every few.
+        """
+        angle = -self.car.hull.angle
+        zoom = 0.1 * stock.SCALE * max(1 - self.t, 0) + stock.ZOOM * stock.SCALE * min(self.t, 1)
+        scroll_x = -(self.car.hull.position[0]) * zoom
+        scroll_y = -(self.car.hull.position[1]) * zoom
+        trans = pygame.math.Vector2((scroll_x, scroll_y)).rotate_rad(angle)
+        trans = (stock.WINDOW_W / 2 + trans[0], stock.WINDOW_H / 4 + trans[1])
+        if self._canvas is None:
+            self._canvas = pygame.Surface((stock.WINDOW_W, stock.WINDOW_H))
+            self._flipped = pygame.Surface((stock.WINDOW_W, stock.WINDOW_H))
+            self._small = pygame.Surface((stock.STATE_W, stock.STATE_H))
+        self.surf = self._canvas
+        self._render_road(zoom, trans, angle)
+        self.car.draw(self.surf, zoom, trans, angle, False)
+        # pygame.transform.flip, without allocating a new 3 MB surface every frame
+        flipped = pygame.surfarray.pixels2d(self._flipped)
+        flipped[:] = pygame.surfarray.pixels2d(self._canvas)[:, ::-1]
+        del flipped  # releases the surface lock
+        self.surf = self._flipped
+        self._render_indicators(stock.WINDOW_W, stock.WINDOW_H)
+        text = self._score_text(f"{self.reward:04.0f}")
+        text_rect = text.get_rect()
+        text_rect.center = (60, stock.WINDOW_H - stock.WINDOW_H * 2.5 / 40.0)
+        self.surf.blit(text, text_rect)
+        pygame.transform.smoothscale(self.surf, (stock.STATE_W, stock.STATE_H), self._small)
+        return np.transpose(np.array(pygame.surfarray.pixels3d(self._small)), axes=(1, 0, 2))
+
+    def _score_text(self, score: str):
+        if score not in self._texts:
+            if self._font is None:
+                pygame.font.init()
+                self._font = pygame.font.Font(pygame.font.get_default_font(), 42)
+            if len(self._texts) > 256:
+                self._texts.clear()
+            self._texts[score] = self._font.render(score, True, (255, 255, 255), (0, 0, 0))
+        return self._texts[score]
+
+    def _render_road(self, zoom, translation, angle):
+        rotation = _rotation(angle)
+        if self.surf is not self._canvas or rotation is None:
+            if self.surf is self._canvas:
+                self.surf.fill((0, 0, 0))  # the fresh black surface stock starts from
+            return super()._render_road(zoom, translation, angle)
+        if _field_covers_window(zoom, translation, angle):
+            # The background polygon covers every pixel and its outline lies off screen: a fill is the same.
+            self.surf.fill(self.bg_color)
+        else:
+            self.surf.fill((0, 0, 0))
+            self._draw_colored_polygon(self.surf, _FIELD, self.bg_color, zoom, translation, angle, clip=False)
+        self._draw_visible(_GRASS, zoom, translation, rotation, road=False)
+        self._draw_visible(self._road_polys, zoom, translation, rotation, road=True)
+
+    def _draw_visible(self, polys: np.ndarray, zoom, translation, rotation, road: bool) -> None:
+        """Stock's _draw_colored_polygon for every polygon in order, with the transform done once in numpy."""
+        x, y = _project(polys, zoom, translation, rotation)
+        for i in _visible(x, y):
+            points = list(zip(x[i].tolist(), y[i].tolist()))
+            # A tile's color array changes when the car first touches it, so it is read at draw time.
+            color = [int(c) for c in self.road_poly[i][1]] if road else self.grass_color
+            gfxdraw.aapolygon(self.surf, points, color)
+            gfxdraw.filled_polygon(self.surf, points, color)

@@ -1,0 +1,111 @@
+"""FastCarRacing returns exactly what gymnasium's CarRacing returns: same bytes, rewards and episode ends.
+
+Each test steps the stock class and the fast one side by side. If the installed gymnasium changes CarRacing in
+a way FastCarRacing does not follow, these fail; they are the check behind envs.car_racing.VERIFIED_GYMNASIUM.
+"""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.envs.box2d.car_dynamics import Car
+from gymnasium.envs.box2d.car_racing import PLAYFIELD, CarRacing
+
+import envs
+from envs.car_racing import FastCarRacing
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+
+def stock_repeat(env, action, k):
+    """k stock steps, summed the way gymnasium's RepeatAction sums them, stopping at the end."""
+    total = 0.0
+    for _ in range(k):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        if terminated or truncated:
+            break
+    return obs, (total if k > 1 else reward), terminated, truncated
+
+
+def random_actions(rng, continuous, n):
+    if continuous:
+        return [rng.uniform([-1, 0, 0], [1, 1, 1]).astype(np.float32) for _ in range(n)]
+    return [int(a) for a in rng.integers(0, 5, n)]
+
+
+def assert_same_run(stock, fast, k, actions):
+    for t, action in enumerate(actions):
+        expected = stock_repeat(stock, action, k)
+        got = fast.step(action)
+        assert np.array_equal(got[0], expected[0]), f"observation differs at agent step {t}"
+        assert got[1] == expected[1], f"reward differs at agent step {t}: {got[1]} != {expected[1]}"
+        assert got[2:4] == expected[2:4], f"episode end differs at agent step {t}"
+        if expected[2] or expected[3]:
+            return t
+    return None
+
+
+@pytest.mark.parametrize(
+    "k, continuous, domain_randomize",
+    [(1, True, False), (2, True, True), (4, True, False), (4, False, True), (1, False, False)],
+)
+def test_byte_identical_across_steps_and_resets(k, continuous, domain_randomize):
+    kwargs = {"continuous": continuous, "domain_randomize": domain_randomize}
+    stock, fast = CarRacing(**kwargs), FastCarRacing(action_repeat=k, **kwargs)
+    rng = np.random.default_rng(k)
+    for seed in (11 + k, 23 + k):  # the second reset checks that nothing leaks from the first episode
+        obs_s, _ = stock.reset(seed=seed)
+        obs_f, _ = fast.reset(seed=seed)
+        assert np.array_equal(obs_s, obs_f), "reset observation differs"
+        # 60 agent steps from reset cover the zoom-in animation of the first 50 frames at every k.
+        assert_same_run(stock, fast, k, random_actions(rng, continuous, 60 if seed == 23 + k else 90))
+    # reset without a seed continues the env's own RNG on both
+    assert np.array_equal(stock.reset()[0], fast.reset()[0])
+
+
+def test_time_limit_ends_on_the_same_frame():
+    # 1000 frames at repeat 3: 333 steps of 3 frames, then a last step of 1 frame that truncates.
+    stock, fast = gym.make("CarRacing-v3"), gym.make(envs.FAST_ID, action_repeat=3)
+    stock.reset(seed=5)
+    fast.reset(seed=5)
+    action = np.zeros(3, dtype=np.float32)  # standing still: only the clock can end the episode
+    end = assert_same_run(stock, fast, 3, [action] * 400)
+    assert end == 333
+    assert fast.unwrapped.episode_frames == 1000
+
+
+def test_leaving_the_playfield_ends_mid_repeat():
+    stock, fast = CarRacing(), FastCarRacing(action_repeat=8)
+    for env in (stock, fast):
+        env.reset(seed=2)
+        # Put the car just inside the boundary, heading out of it (angle 0 points along +y).
+        env.car.destroy()
+        env.car = Car(env.world, 0.0, 0.0, PLAYFIELD - 3.0)
+    end = assert_same_run(stock, fast, 8, [np.array([0.0, 1.0, 0.0], dtype=np.float32)] * 40)
+    assert end is not None and abs(fast.car.hull.position[1]) > PLAYFIELD
+    assert fast.episode_frames % 8 != 0, "the episode should end inside an action repeat"
+
+
+def test_render_modes_match_stock():
+    stock, fast = CarRacing(render_mode="rgb_array"), FastCarRacing(action_repeat=2, render_mode="rgb_array")
+    stock.reset(seed=9)
+    fast.reset(seed=9)
+    assert_same_run(stock, fast, 2, [np.array([0.2, 0.5, 0.0], dtype=np.float32)] * 20)
+    assert np.array_equal(stock.render(), fast.render())
+    human = FastCarRacing(action_repeat=2, render_mode="human")
+    human.reset(seed=9)
+    human.step(np.array([0.0, 0.5, 0.0], dtype=np.float32))
+    human.close()
+
+
+def test_registered_and_wrappable():
+    env = gym.make(envs.FAST_ID, action_repeat=4, max_episode_steps=10)  # TimeLimit counts agent steps
+    env.reset(seed=0)
+    for _ in range(10):
+        *_, truncated, info = env.step(np.zeros(3, dtype=np.float32))
+    assert truncated and info["frames"] == 4
+    assert isinstance(env.unwrapped, FastCarRacing) and env.unwrapped.action_repeat == 4
+    with pytest.raises(ValueError, match="action_repeat"):
+        FastCarRacing(action_repeat=0)

@@ -198,11 +198,14 @@ class FastCarRacing(CarRacing):
         self.surf = self._canvas
         self._render_road(zoom, trans, angle)
         self.car.draw(self.surf, zoom, trans, angle, False)
-        # pygame.transform.flip, without allocating a new 3 MB surface every frame
-        flipped = pygame.surfarray.pixels2d(self._flipped)
-        flipped[:] = pygame.surfarray.pixels2d(self._canvas)[:, ::-1]
-        del flipped  # releases the surface lock
-        self.surf = self._flipped
+        if self._canvas.get_bitsize() == 32:
+            # pygame.transform.flip, without allocating a new 3 MB surface every frame
+            flipped = pygame.surfarray.pixels2d(self._flipped)
+            flipped[:] = pygame.surfarray.pixels2d(self._canvas)[:, ::-1]
+            del flipped  # releases the surface lock
+            self.surf = self._flipped
+        else:
+            self.surf = pygame.transform.flip(self._canvas, False, True)
         self._render_indicators(stock.WINDOW_W, stock.WINDOW_H)
         text = self._score_text(f"{self.reward:04.0f}")
         text_rect = text.get_rect()
@@ -223,9 +226,8 @@ class FastCarRacing(CarRacing):
 
     def _render_road(self, zoom, translation, angle):
         rotation = _rotation(angle)
-        if self.surf is not self._canvas or rotation is None:
-            if self.surf is self._canvas:
-                self.surf.fill((0, 0, 0))  # the fresh black surface stock starts from
+        if rotation is None:
+            self.surf.fill((0, 0, 0))  # a reused surface must start as black as stock's fresh one
             return super()._render_road(zoom, translation, angle)
         if _field_covers_window(zoom, translation, angle):
             # The background polygon covers every pixel and its outline lies off screen: a fill is the same.

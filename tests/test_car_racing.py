@@ -109,3 +109,24 @@ def test_registered_and_wrappable():
     assert isinstance(env.unwrapped, FastCarRacing) and env.unwrapped.action_repeat == 4
     with pytest.raises(ValueError, match="action_repeat"):
         FastCarRacing(action_repeat=0)
+
+
+def test_numpy_projection_is_bit_identical_to_pygame_rotation():
+    import math
+
+    import pygame
+
+    from envs.car_racing import _project, _rotation
+
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-400, 400, (500, 2))
+    angles = list(rng.uniform(-10, 10, 200)) + [k * math.pi / 2 + d for k in range(-4, 5) for d in (0, 1e-7, 3e-5)]
+    for angle in angles:
+        rotation = _rotation(angle)
+        if rotation is None:  # pygame's exact right-angle case: FastCarRacing falls back to stock drawing
+            assert abs(math.remainder(angle, math.pi / 2)) < 1e-4
+            continue
+        x, y = _project(points[None], 16.2, (500.0, 200.0), rotation)
+        for (px, py), sx, sy in zip(points[:20], x[0, :20], y[0, :20]):
+            v = pygame.math.Vector2((px, py)).rotate_rad(angle)
+            assert (v[0] * 16.2 + 500.0, v[1] * 16.2 + 200.0) == (sx, sy), angle

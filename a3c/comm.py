@@ -6,8 +6,9 @@ Two messages, both one flat float32 buffer sent with the buffer (uppercase) call
   rank 0 -> worker, tag PARAMS:  [params header   | every parameter]
 
 Integer header fields are stored as int32 bit patterns in the float32 buffer (`.view(np.int32)`), so the
-parameter version stays exact past float32's 2**24. Receive buffers start filled with NaN: a payload nobody
-wrote is non-finite and rank 0 rejects it rather than applying garbage.
+parameter version stays exact past float32's 2**24. Buffers start filled with NaN, so a payload nobody wrote
+is non-finite and rank 0 rejects it; rank 0 also checks every message's length, so a stale payload cannot be
+reapplied either.
 
 Waiting uses Test plus a short sleep. A blocking Recv under this Open MPI spins a whole core while it waits,
 which on a machine with one worker per core steals time from the workers.

@@ -134,7 +134,6 @@ class Master:
         lag = self.updates - int(msg.ints[comm.G_VERSION])
         self.apply(msg)
         self.account(msg, lag)
-        msg.payload[:] = np.nan
         self.reply(i, comm.CMD_TRAIN)
         return True
 

@@ -29,9 +29,8 @@ class Monitor:
         self.cfg = cfg
         self.writer = SummaryWriter(log_dir=str(run_dir))
         self.writer.add_text("hyperparameters", hparams_markdown(cfg))
-        flat = {k: v for k, v in cfg.to_dict().items()}
         # Written into this run's own event file, not a sub-run, so the HParams tab links to these curves.
-        for summary in hparams(flat, {"charts/episodic_return": 0.0}):
+        for summary in hparams(cfg.to_dict(), {"charts/episodic_return": 0.0}):
             self.writer.file_writer.add_summary(summary)
         self.returns: deque[float] = deque(maxlen=cfg.return_window)
         self.updates: list[tuple[float, float, float, float]] = []

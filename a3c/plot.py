@@ -22,9 +22,11 @@ def episode_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if "charts/episodic_return" not in events.Tags()["scalars"]:
         raise ValueError(f"{run_dir}: no charts/episodic_return in its tensorboard events")
     points = events.Scalars("charts/episodic_return")
-    start = min(e.wall_time for e in events.Scalars("charts/fps")) if "charts/fps" in events.Tags()["scalars"] else 0
+    # The first log point is closer to the start of training than the first finished episode.
+    first = [events.Scalars("charts/fps")[0]] if "charts/fps" in events.Tags()["scalars"] else []
+    start = min(p.wall_time for p in [*first, points[0]])
     frames = np.array([p.step for p in points], dtype=np.float64)
-    seconds = np.array([p.wall_time for p in points]) - (start or points[0].wall_time)
+    seconds = np.array([p.wall_time for p in points]) - start
     return frames, seconds, np.array([p.value for p in points])
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from gymnasium.envs.box2d.car_racing import CarRacing
 from gymnasium.wrappers import RepeatAction
 
+from envs import gfx
 from envs.car_racing import FastCarRacing
 
 
@@ -67,6 +68,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, nargs="+", default=[1, 4], help="action repeats to measure")
     p.add_argument("--profile", action="store_true", help="also print where FastCarRacing's time goes")
     args = p.parse_args(argv)
+    drawing = "compiled envs/gfx.c" if gfx.native() is not None else "pygame.gfxdraw (gfx.c disabled or not built)"
+    print(f"FastCarRacing draws its polygons with {drawing}")
     print(f"{'repeat':>6} {'stock fps':>10} {'fast fps':>10} {'ratio':>7}")
     for k in args.repeat:
         stock = frames_per_second(make("stock", k), k, args.frames, fast=False)

@@ -24,7 +24,8 @@ import numpy as np
 import pygame
 from gymnasium.envs.box2d import car_racing as stock
 from gymnasium.envs.box2d.car_racing import CarRacing
-from pygame import gfxdraw
+
+from envs import gfx
 
 VERIFIED_GYMNASIUM = "1.4.0"
 if gymnasium.__version__ != VERIFIED_GYMNASIUM:
@@ -92,6 +93,9 @@ def _visible(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     polygons whose bounding box, widened by the anti-aliased edge, misses the window.
     """
     pad, w, h, m = stock.MAX_SHAPE_DIM, stock.WINDOW_W, stock.WINDOW_H, _EDGE_MARGIN
+    shown = gfx.cull(x, y, pad, w, h, m)
+    if shown is not None:
+        return shown
     stock_draws = ((x >= -pad) & (x <= w + pad) & (y >= -pad) & (y <= h + pad)).any(axis=-1)
     on_screen = (x.max(-1) >= -m) & (x.min(-1) <= w + m) & (y.max(-1) >= -m) & (y.min(-1) <= h + m)
     return np.flatnonzero(stock_draws & on_screen)
@@ -129,7 +133,7 @@ class FastCarRacing(CarRacing):
         self.max_episode_frames = max_episode_frames
         self.episode_frames = 0
         self._skip_drawing = False
-        self._road_polys = np.zeros((0, 4, 2))
+        self._polys = _GRASS  # grass, then the road's tiles and kerbs: stock's drawing order
         self._font = None
         self._canvas = self._flipped = self._small = None
         self._texts: dict[str, pygame.Surface] = {}
@@ -142,7 +146,8 @@ class FastCarRacing(CarRacing):
     def _create_track(self):
         ok = super()._create_track()
         if ok:
-            self._road_polys = np.array([poly for poly, _ in self.road_poly], dtype=np.float64).reshape(-1, 4, 2)
+            road = np.array([poly for poly, _ in self.road_poly], dtype=np.float64).reshape(-1, 4, 2)
+            self._polys = np.concatenate([_GRASS, road])
         return ok
 
     def step(self, action):
@@ -198,14 +203,7 @@ class FastCarRacing(CarRacing):
         self.surf = self._canvas
         self._render_road(zoom, trans, angle)
         self.car.draw(self.surf, zoom, trans, angle, False)
-        if self._canvas.get_bitsize() == 32:
-            # pygame.transform.flip, without allocating a new 3 MB surface every frame
-            flipped = pygame.surfarray.pixels2d(self._flipped)
-            flipped[:] = pygame.surfarray.pixels2d(self._canvas)[:, ::-1]
-            del flipped  # releases the surface lock
-            self.surf = self._flipped
-        else:
-            self.surf = pygame.transform.flip(self._canvas, False, True)
+        self.surf = self._flip_copy()
         self._render_indicators(stock.WINDOW_W, stock.WINDOW_H)
         text = self._score_text(f"{self.reward:04.0f}")
         text_rect = text.get_rect()
@@ -213,6 +211,17 @@ class FastCarRacing(CarRacing):
         self.surf.blit(text, text_rect)
         pygame.transform.smoothscale(self.surf, (stock.STATE_W, stock.STATE_H), self._small)
         return np.transpose(np.array(pygame.surfarray.pixels3d(self._small)), axes=(1, 0, 2))
+
+    def _flip_copy(self) -> pygame.Surface:
+        if gfx.copy_flipped(self._flipped, self._canvas):
+            return self._flipped
+        if self._canvas.get_bitsize() != 32:
+            return pygame.transform.flip(self._canvas, False, True)
+        # pygame.transform.flip, without allocating a new 3 MB surface every frame
+        flipped = pygame.surfarray.pixels2d(self._flipped)
+        flipped[:] = pygame.surfarray.pixels2d(self._canvas)[:, ::-1]
+        del flipped  # releases the surface lock
+        return self._flipped
 
     def _score_text(self, score: str):
         if score not in self._texts:
@@ -231,19 +240,22 @@ class FastCarRacing(CarRacing):
             return super()._render_road(zoom, translation, angle)
         if _field_covers_window(zoom, translation, angle):
             # The background polygon covers every pixel and its outline lies off screen: a fill is the same.
-            self.surf.fill(self.bg_color)
+            self._draw_visible(zoom, translation, rotation, background=self.bg_color)
         else:
             self.surf.fill((0, 0, 0))
             self._draw_colored_polygon(self.surf, _FIELD, self.bg_color, zoom, translation, angle, clip=False)
-        self._draw_visible(_GRASS, zoom, translation, rotation, road=False)
-        self._draw_visible(self._road_polys, zoom, translation, rotation, road=True)
+            self._draw_visible(zoom, translation, rotation)
 
-    def _draw_visible(self, polys: np.ndarray, zoom, translation, rotation, road: bool) -> None:
-        """Stock's _draw_colored_polygon for every polygon in order, with the transform done once in numpy."""
-        x, y = _project(polys, zoom, translation, rotation)
-        for i in _visible(x, y):
-            points = list(zip(x[i].tolist(), y[i].tolist()))
-            # A tile's color array changes when the car first touches it, so it is read at draw time.
-            color = [int(c) for c in self.road_poly[i][1]] if road else self.grass_color
-            gfxdraw.aapolygon(self.surf, points, color)
-            gfxdraw.filled_polygon(self.surf, points, color)
+    def _draw_visible(self, zoom, translation, rotation, background=None) -> None:
+        """Stock's _draw_colored_polygon for every grass patch and road polygon in order, in one batch, after
+        filling the surface with `background` if one is given."""
+        x, y = _project(self._polys, zoom, translation, rotation)
+        shown = _visible(x, y)
+        road = shown[shown >= len(_GRASS)] - len(_GRASS)
+        # A tile's color array changes when the car first touches it, so it is read at draw time. pygame
+        # truncates a float colour, as astype does.
+        rgb = np.empty((len(shown), 3), dtype=np.int64)
+        rgb[: len(shown) - len(road)] = np.asarray(self.grass_color, dtype=np.float64).astype(np.int64)
+        if len(road):
+            rgb[len(shown) - len(road) :] = np.array([self.road_poly[i][1] for i in road.tolist()], dtype=np.float64)
+        gfx.draw_polygons(self.surf, x[shown], y[shown], rgb, background)

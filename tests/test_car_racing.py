@@ -130,3 +130,27 @@ def test_numpy_projection_is_bit_identical_to_pygame_rotation():
         for (px, py), sx, sy in zip(points[:20], x[0, :20], y[0, :20]):
             v = pygame.math.Vector2((px, py)).rotate_rad(angle)
             assert (v[0] * 16.2 + 500.0, v[1] * 16.2 + 200.0) == (sx, sy), angle
+
+
+def test_pure_python_drawing_is_identical_too(monkeypatch):
+    """Without a C compiler (or with FASTCARRACING_NATIVE=0) FastCarRacing draws with pygame: same bytes."""
+    from envs import gfx
+
+    monkeypatch.setattr(gfx, "native", lambda: None)
+    stock, fast = CarRacing(domain_randomize=True), FastCarRacing(action_repeat=4, domain_randomize=True)
+    assert np.array_equal(stock.reset(seed=31)[0], fast.reset(seed=31)[0])
+    assert_same_run(stock, fast, 4, random_actions(np.random.default_rng(31), True, 40))
+
+
+def test_compiled_culling_matches_numpys():
+    from envs import car_racing, gfx
+
+    if gfx.native() is None:
+        pytest.skip("no compiled library")
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        x, y = rng.uniform(-1500, 2500, (300, 4)), rng.uniform(-1500, 2300, (300, 4))
+        pad, w, h, m = car_racing.stock.MAX_SHAPE_DIM, 1000, 800, car_racing._EDGE_MARGIN
+        stock_draws = ((x >= -pad) & (x <= w + pad) & (y >= -pad) & (y <= h + pad)).any(axis=-1)
+        on_screen = (x.max(-1) >= -m) & (x.min(-1) <= w + m) & (y.max(-1) >= -m) & (y.min(-1) <= h + m)
+        assert gfx.cull(x, y, pad, w, h, m).tolist() == np.flatnonzero(stock_draws & on_screen).tolist()

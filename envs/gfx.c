@@ -1,0 +1,304 @@
+/*
+ * The two SDL_gfx calls CarRacing draws its road and grass with, pygame.gfxdraw.aapolygon followed by
+ * pygame.gfxdraw.filled_polygon, re-implemented for one batch of polygons per frame.
+ *
+ * It must write the same pixels as the SDL_gfx that pygame-ce ships, so it follows that library's arithmetic
+ * rather than a cleaner rasterizer: 16.16 fixed-point scanline crossings with its rounding, Wu lines whose
+ * error accumulator is a wrapping 32-bit counter, its single-precision Cohen-Sutherland clipping (which can
+ * swap the endpoints, and the unweighted first pixel goes wherever the swap put it), and its per-channel
+ * blend done in unsigned 32-bit arithmetic that wraps. tests/test_car_racing.py compares every frame with
+ * stock CarRacing; envs/gfx.py compiles this file and falls back to pygame when it cannot.
+ *
+ * Only 32-bit surfaces without per-pixel alpha, opaque colours, and coordinates small enough that no integer
+ * intermediate overflows (envs/gfx.py checks): what CarRacing draws.
+ */
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef struct {
+    uint32_t *pixels;
+    int pitch; /* in pixels */
+    int width, height;
+    uint32_t mask[3];
+    uint32_t shift[3];
+} canvas;
+
+enum { LEFT = 1, RIGHT = 2, BOTTOM = 4, TOP = 8 };
+
+static int inside(const canvas *c, int x, int y) { return x >= 0 && x < c->width && y >= 0 && y < c->height; }
+
+static void plot(const canvas *c, int x, int y, uint32_t color) {
+    if (inside(c, x, y)) c->pixels[y * c->pitch + x] = color;
+}
+
+/* An anti-aliasing pixel: SDL_gfx scales the colour's alpha (255) by weight/256 and then blends each channel
+ * as dst + ((src - dst) * alpha >> 8), with the subtraction wrapping in uint32. */
+static void plot_weighted(const canvas *c, int16_t x, int16_t y, uint32_t color, uint32_t weight) {
+    uint32_t alpha = (255u * weight) >> 8;
+    if (!inside(c, x, y)) return;
+    uint32_t *p = c->pixels + y * c->pitch + x, old = *p, out = 0;
+    for (int i = 0; i < 3; i++) {
+        uint32_t m = c->mask[i], s = c->shift[i];
+        out |= ((old & m) + (((((color & m) - (old & m)) >> s) * alpha >> 8) << s)) & m;
+    }
+    *p = out;
+}
+
+static void hline(const canvas *c, int16_t x1, int16_t x2, int16_t y, uint32_t color) {
+    if (x1 > x2) { int16_t t = x1; x1 = x2; x2 = t; }
+    if (x2 < 0 || x1 > c->width - 1 || y < 0 || y > c->height - 1) return;
+    if (x1 < 0) x1 = 0;
+    if (x2 > c->width - 1) x2 = (int16_t)(c->width - 1);
+    uint32_t *p = c->pixels + y * c->pitch;
+    for (int x = x1; x <= x2; x++) p[x] = color;
+}
+
+static void vline(const canvas *c, int16_t x, int16_t y1, int16_t y2, uint32_t color) {
+    if (y1 > y2) { int16_t t = y1; y1 = y2; y2 = t; }
+    if (x < 0 || x > c->width - 1 || y2 < 0 || y1 > c->height - 1) return;
+    if (y1 < 0) y1 = 0;
+    if (y2 > c->height - 1) y2 = (int16_t)(c->height - 1);
+    for (int y = y1; y <= y2; y++) c->pixels[y * c->pitch + x] = color;
+}
+
+static int outcode(const canvas *c, int16_t x, int16_t y) {
+    int code = 0;
+    if (x < 0) code |= LEFT;
+    else if (x > c->width - 1) code |= RIGHT;
+    if (y < 0) code |= TOP;
+    else if (y > c->height - 1) code |= BOTTOM;
+    return code;
+}
+
+/* Cohen-Sutherland as SDL_gfx does it: slope in float, each move truncated to int16. 0 when nothing is left. */
+static int clip_line(const canvas *c, int16_t *x1, int16_t *y1, int16_t *x2, int16_t *y2) {
+    const int16_t left = 0, right = (int16_t)(c->width - 1), top = 0, bottom = (int16_t)(c->height - 1);
+    for (;;) {
+        int code1 = outcode(c, *x1, *y1), code2 = outcode(c, *x2, *y2);
+        if (!(code1 | code2)) return 1;
+        if (code1 & code2) return 0;
+        if (!code1) {
+            int16_t t = *x1; *x1 = *x2; *x2 = t;
+            t = *y1; *y1 = *y2; *y2 = t;
+            int tc = code1; code1 = code2; code2 = tc;
+        }
+        float m = (*x2 != *x1) ? (float)(*y2 - *y1) / (float)(*x2 - *x1) : 1.0f;
+        if (code1 & LEFT) {
+            *y1 += (int16_t)((left - *x1) * m);
+            *x1 = left;
+        } else if (code1 & RIGHT) {
+            *y1 += (int16_t)((right - *x1) * m);
+            *x1 = right;
+        } else if (code1 & BOTTOM) {
+            if (*x2 != *x1) *x1 += (int16_t)((bottom - *y1) / m);
+            *y1 = bottom;
+        } else if (code1 & TOP) {
+            if (*x2 != *x1) *x1 += (int16_t)((top - *y1) / m);
+            *y1 = top;
+        }
+    }
+}
+
+/* One edge of an outline, without its end point. */
+static void aa_line(const canvas *c, int16_t x1, int16_t y1, int16_t x2, int16_t y2, uint32_t color) {
+    if (!clip_line(c, &x1, &y1, &x2, &y2)) return;
+    int32_t xx0 = x1, yy0 = y1, xx1 = x2, yy1 = y2;
+    if (yy0 > yy1) {
+        int32_t t = yy0; yy0 = yy1; yy1 = t;
+        t = xx0; xx0 = xx1; xx1 = t;
+    }
+    int dx = xx1 - xx0, dy = yy1 - yy0;
+    if (dx == 0) {
+        if (dy > 0) vline(c, x1, (int16_t)yy0, (int16_t)(yy0 + dy), color);
+        else plot(c, x1, y1, color);
+        return;
+    }
+    if (dy == 0) {
+        hline(c, (int16_t)xx0, (int16_t)(xx0 + dx), y1, color);
+        return;
+    }
+    int xdir = 1;
+    if (dx < 0) { xdir = -1; dx = -dx; }
+    uint32_t erracc = 0, before, weight;
+    plot(c, x1, y1, color); /* the clipped first point, which after a swap is not where the walk starts */
+    if (dy > dx) {
+        uint32_t erradj = (uint32_t)((dx << 16) / dy) << 16;
+        int32_t next_x = xx0 + xdir;
+        while (--dy) {
+            before = erracc;
+            erracc += erradj;
+            if (erracc <= before) { xx0 = next_x; next_x += xdir; }
+            yy0++;
+            weight = (erracc >> 24) & 255;
+            plot_weighted(c, (int16_t)xx0, (int16_t)yy0, color, 255 - weight);
+            plot_weighted(c, (int16_t)next_x, (int16_t)yy0, color, weight);
+        }
+    } else {
+        /* dx == dy makes erradj 2^32, which wraps to 0: every step then counts as a rollover */
+        uint32_t erradj = (uint32_t)((dy << 16) / dx) << 16;
+        int32_t next_y = yy0 + 1;
+        while (--dx) {
+            before = erracc;
+            erracc += erradj;
+            if (erracc <= before) { yy0 = next_y; next_y++; }
+            xx0 += xdir;
+            weight = (erracc >> 24) & 255;
+            plot_weighted(c, (int16_t)xx0, (int16_t)yy0, color, 255 - weight);
+            plot_weighted(c, (int16_t)xx0, (int16_t)next_y, color, weight);
+        }
+    }
+}
+
+static void aa_polygon(const canvas *c, const int16_t *vx, const int16_t *vy, int n, uint32_t color) {
+    for (int i = 1; i < n; i++) aa_line(c, vx[i - 1], vy[i - 1], vx[i], vy[i], color);
+    aa_line(c, vx[n - 1], vy[n - 1], vx[0], vy[0], color);
+}
+
+/* The spans SDL_gfx's filledPolygon fills on row y, clipped to the canvas; returns how many (pairs in span). */
+static int row_spans(const canvas *c, const int16_t *vx, const int16_t *vy, int n, int maxy, int y, int *span) {
+    int crossings[16], count = 0, spans = 0;
+    for (int i = 0; i < n; i++) {
+        int a = i ? i - 1 : n - 1, b = i;
+        int x1, y1, x2, y2;
+        if (vy[a] < vy[b]) { x1 = vx[a]; y1 = vy[a]; x2 = vx[b]; y2 = vy[b]; }
+        else if (vy[a] > vy[b]) { x1 = vx[b]; y1 = vy[b]; x2 = vx[a]; y2 = vy[a]; }
+        else continue;
+        if ((y >= y1 && y < y2) || (y == maxy && y > y1 && y <= y2))
+            crossings[count++] = ((65536 * (y - y1)) / (y2 - y1)) * (x2 - x1) + 65536 * x1;
+    }
+    for (int i = 1; i < count; i++) { /* insertion sort: at most n crossings */
+        int v = crossings[i], j = i - 1;
+        while (j >= 0 && crossings[j] > v) { crossings[j + 1] = crossings[j]; j--; }
+        crossings[j + 1] = v;
+    }
+    for (int i = 0; i + 1 < count; i += 2) {
+        int xa = crossings[i] + 1, xb = crossings[i + 1] - 1;
+        int16_t left = (int16_t)((xa >> 16) + ((xa & 32768) >> 15)), right = (int16_t)((xb >> 16) + ((xb & 32768) >> 15));
+        if (left > right) { int16_t t = left; left = right; right = t; } /* hline draws a reversed span too */
+        if (right < 0 || left > c->width - 1) continue;
+        span[2 * spans] = left < 0 ? 0 : left;
+        span[2 * spans + 1] = right > c->width - 1 ? c->width - 1 : right;
+        spans++;
+    }
+    return spans;
+}
+
+static void row_range(const canvas *c, const int16_t *vy, int n, int *first, int *last, int *maxy) {
+    int lo = vy[0], hi = vy[0];
+    for (int i = 1; i < n; i++) {
+        if (vy[i] < lo) lo = vy[i];
+        else if (vy[i] > hi) hi = vy[i];
+    }
+    /* rows outside the canvas draw nothing; maxy keeps its meaning for SDL_gfx's last-row rule */
+    *first = lo < 0 ? 0 : lo;
+    *last = hi > c->height - 1 ? c->height - 1 : hi;
+    *maxy = hi;
+}
+
+static void filled_polygon(const canvas *c, const int16_t *vx, const int16_t *vy, int n, uint32_t color) {
+    int first, last, maxy, span[16];
+    row_range(c, vy, n, &first, &last, &maxy);
+    for (int y = first; y <= last; y++) {
+        int spans = row_spans(c, vx, vy, n, maxy, y, span);
+        uint32_t *p = c->pixels + y * c->pitch;
+        for (int s = 0; s < spans; s++)
+            for (int x = span[2 * s]; x <= span[2 * s + 1]; x++) p[x] = color;
+    }
+}
+
+/* surface.fill(background) before the batch, skipping every pixel a fill of the batch will overwrite: nothing
+ * reads such a pixel in between except an anti-aliased edge whose result that fill overwrites too. The road
+ * and grass cover most of the window, so this writes a fraction of its 3 MB. */
+static int fill_background(const canvas *c, const int16_t *vx, const int16_t *vy, int n_polygons, int n, uint32_t bg) {
+    int *counts = calloc((size_t)c->height + 1, sizeof(int)), total = 0, span[16];
+    if (!counts) return -1;
+    for (int pass = 0; pass < 2; pass++) {
+        int *spans = NULL, *fill = NULL;
+        if (pass == 1) {
+            for (int y = 0; y < c->height; y++) total += counts[y];
+            spans = malloc(sizeof(int) * 2 * (size_t)(total + 1));
+            fill = calloc((size_t)c->height + 1, sizeof(int));
+            if (!spans || !fill) { free(spans); free(fill); free(counts); return -1; }
+            for (int y = 1; y <= c->height; y++) counts[y] += counts[y - 1]; /* counts[y]: end of row y */
+        }
+        for (int p = 0; p < n_polygons; p++) {
+            const int16_t *px = vx + p * n, *py = vy + p * n;
+            int first, last, maxy;
+            row_range(c, py, n, &first, &last, &maxy);
+            for (int y = first; y <= last; y++) {
+                int k = row_spans(c, px, py, n, maxy, y, span);
+                if (pass == 0) { counts[y] += k; continue; }
+                int base = (y ? counts[y - 1] : 0) + fill[y];
+                for (int s = 0; s < k; s++) { spans[2 * (base + s)] = span[2 * s]; spans[2 * (base + s) + 1] = span[2 * s + 1]; }
+                fill[y] += k;
+            }
+        }
+        if (pass == 1) {
+            for (int y = 0; y < c->height; y++) {
+                int *row = spans + 2 * (y ? counts[y - 1] : 0), k = fill[y];
+                for (int i = 1; i < k; i++) { /* by left end */
+                    int l = row[2 * i], r = row[2 * i + 1], j = i - 1;
+                    while (j >= 0 && row[2 * j] > l) { row[2 * j + 2] = row[2 * j]; row[2 * j + 3] = row[2 * j + 1]; j--; }
+                    row[2 * j + 2] = l; row[2 * j + 3] = r;
+                }
+                uint32_t *pix = c->pixels + y * c->pitch;
+                int x = 0; /* first pixel not yet settled */
+                for (int i = 0; i < k; i++) {
+                    for (; x < row[2 * i]; x++) pix[x] = bg;
+                    if (row[2 * i + 1] + 1 > x) x = row[2 * i + 1] + 1;
+                }
+                for (; x < c->width; x++) pix[x] = bg;
+            }
+            free(spans);
+            free(fill);
+        }
+    }
+    free(counts);
+    return 0;
+}
+
+/* For each polygon in order: its anti-aliased outline, then its fill, as CarRacing's _draw_colored_polygon;
+ * first, with has_background, the surface filled with background. vx, vy: n_polygons * n_vertices int16
+ * coordinates (pygame's truncation already applied); colors and background: mapped. */
+int draw_polygons(uint32_t *pixels, int pitch, int width, int height, const uint32_t *mask, const uint32_t *shift,
+                  const int16_t *vx, const int16_t *vy, int n_polygons, int n_vertices, const uint32_t *colors,
+                  int has_background, uint32_t background) {
+    if (n_vertices < 3 || n_vertices > 8) return -1;
+    canvas c = {pixels, pitch, width, height, {mask[0], mask[1], mask[2]}, {shift[0], shift[1], shift[2]}};
+    if (has_background && fill_background(&c, vx, vy, n_polygons, n_vertices, background) != 0) return -2;
+    for (int p = 0; p < n_polygons; p++) {
+        const int16_t *px = vx + p * n_vertices, *py = vy + p * n_vertices;
+        aa_polygon(&c, px, py, n_vertices, colors[p]);
+        filled_polygon(&c, px, py, n_vertices, colors[p]);
+    }
+    return 0;
+}
+
+/* FastCarRacing's _visible, for n_polygons polygons of n_vertices float64 screen coordinates: the indices of
+ * those stock would draw (a vertex within pad of the window, its own test) whose bounding box, widened by
+ * margin for the anti-aliased edge, reaches the window. Writes them in order to shown; returns how many. */
+int cull(const double *x, const double *y, int n_polygons, int n_vertices, double pad, double width, double height,
+         double margin, int32_t *shown) {
+    int count = 0;
+    for (int p = 0; p < n_polygons; p++) {
+        const double *px = x + (long)p * n_vertices, *py = y + (long)p * n_vertices;
+        int stock_draws = 0;
+        double xmin = px[0], xmax = px[0], ymin = py[0], ymax = py[0];
+        for (int v = 0; v < n_vertices; v++) {
+            if (px[v] >= -pad && px[v] <= width + pad && py[v] >= -pad && py[v] <= height + pad) stock_draws = 1;
+            if (px[v] < xmin) xmin = px[v];
+            if (px[v] > xmax) xmax = px[v];
+            if (py[v] < ymin) ymin = py[v];
+            if (py[v] > ymax) ymax = py[v];
+        }
+        if (stock_draws && xmax >= -margin && xmin <= width + margin && ymax >= -margin && ymin <= height + margin)
+            shown[count++] = p;
+    }
+    return count;
+}
+
+/* pygame.transform.flip(src, False, True) into an existing surface of the same size and pitch. */
+void copy_flipped(uint8_t *dst, const uint8_t *src, int pitch, int height) {
+    for (int row = 0; row < height; row++) memcpy(dst + (long)row * pitch, src + (long)(height - 1 - row) * pitch, pitch);
+}

@@ -1,0 +1,186 @@
+"""Road and grass polygons drawn in one compiled call per frame, with pygame.gfxdraw's exact pixels.
+
+Per polygon, pygame.gfxdraw costs a Python call into SDL_gfx for the outline and another for the fill, and
+SDL_gfx locks the surface, converts the colour and clips every anti-aliased pixel one function call at a time.
+`gfx.c` does the same arithmetic for all of a frame's polygons in one call. It is compiled on first use with
+the system C compiler into a per-user cache; where there is none, or `FASTCARRACING_NATIVE=0` is set,
+`draw_polygons` uses pygame.gfxdraw itself, which is slower and gives the same pixels.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pygame
+from pygame import gfxdraw
+
+SOURCE = Path(__file__).with_name("gfx.c")
+_FLAGS = ["-O3", "-shared", "-fPIC", "-fwrapv", "-fno-fast-math"]  # int overflow wraps; floats stay IEEE
+# Within this range no intermediate of SDL_gfx's integer arithmetic overflows, so nothing depends on how the
+# compiler that built pygame treated overflow. CarRacing's culled polygons stay within ~1,000 px of the window.
+SAFE_COORDINATE = 8192
+_lib = None
+_tried = False
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "a3c-carracing"
+
+
+def _compile() -> Path | None:
+    """The shared library for this source, built once per source version and machine; None without a compiler."""
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if compiler is None:
+        return None
+    source = SOURCE.read_bytes()
+    key = hashlib.sha256(source + " ".join([compiler, *_FLAGS, platform.machine()]).encode()).hexdigest()[:16]
+    target = _cache_dir() / f"gfx-{key}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # Several MPI ranks may import this at once: each builds its own file and renames it into place.
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        command = [compiler, *_FLAGS, "-o", tmp, str(SOURCE)]
+        done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=120)
+        if done.returncode != 0:
+            raise OSError(f"{compiler} failed: {done.stderr.strip().splitlines()[-1:]}")
+        os.replace(tmp, target)
+    except subprocess.SubprocessError as e:
+        raise OSError(f"{compiler} failed: {e}") from e
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+def native():
+    """The compiled library, or None when it is disabled or cannot be built (then pygame draws)."""
+    global _lib, _tried
+    if _tried:
+        return _lib
+    _tried = True
+    if os.environ.get("FASTCARRACING_NATIVE", "1") == "0":
+        return None
+    try:
+        path = _compile()
+        if path is None:
+            raise OSError("no C compiler found (set CC)")
+        lib = ctypes.CDLL(str(path))
+    except OSError as e:
+        warnings.warn(f"FastCarRacing draws with pygame.gfxdraw, slower: cannot build {SOURCE.name}: {e}", stacklevel=2)
+        return None
+    p, i = ctypes.c_void_p, ctypes.c_int
+    lib.draw_polygons.argtypes = [p, i, i, i, p, p, p, p, i, i, p, i, ctypes.c_uint32]
+    lib.cull.argtypes = [p, p, i, i, ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double, p]
+    lib.copy_flipped.argtypes = [p, p, i, i]
+    lib.copy_flipped.restype = None
+    lib.draw_polygons.restype = lib.cull.restype = i
+    _lib = lib
+    return _lib
+
+
+def supports(surface: pygame.Surface) -> bool:
+    """gfx.c handles what CarRacing draws on: 32-bit pixels, no per-pixel alpha, no locking, full clip."""
+    return (
+        surface.get_bitsize() == 32
+        and surface.get_masks()[3] == 0
+        and not surface.mustlock()
+        and surface.get_clip() == surface.get_rect()
+        and sys.byteorder == "little"
+    )
+
+
+def map_colors(surface: pygame.Surface, rgb: np.ndarray) -> np.ndarray:
+    """(k, 3) colours as the surface's pixel values, as SDL_MapRGBA gives them (pygame truncates floats)."""
+    masks, shifts, losses = surface.get_masks(), surface.get_shifts(), surface.get_losses()
+    out = np.zeros(len(rgb), dtype=np.uint32)
+    for c in range(3):
+        out |= ((rgb[:, c].astype(np.int64).astype(np.uint32) >> losses[c]) << shifts[c]) & masks[c]
+    return out
+
+
+def draw_polygons(surface: pygame.Surface, x: np.ndarray, y: np.ndarray, rgb: np.ndarray, background=None) -> None:
+    """Outline then fill each polygon, in order, as `gfxdraw.aapolygon` then `gfxdraw.filled_polygon` would.
+
+    x, y: (k, n) float screen coordinates; rgb: (k, 3) integer colours. With `background`, an RGB colour, the
+    surface is first filled with it as `surface.fill` would (the compiled path skips what the fills cover).
+    """
+    lib = native() if supports(surface) else None
+    if lib is not None and len(x) and max(np.abs(x).max(), np.abs(y).max()) > SAFE_COORDINATE:
+        lib = None
+    if lib is None:
+        if background is not None:
+            surface.fill(background)
+        for px, py, color in zip(x.tolist(), y.tolist(), rgb.tolist()):
+            points = list(zip(px, py))
+            gfxdraw.aapolygon(surface, points, color)
+            gfxdraw.filled_polygon(surface, points, color)
+        return
+    # pygame's int() truncates toward zero and SDL_gfx keeps an int16, which wraps
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if x.ndim != 2 or x.shape != y.shape:
+        raise ValueError(f"x and y must both be (polygons, vertices), got {x.shape} and {y.shape}")
+    vx = np.ascontiguousarray(np.trunc(x).astype(np.int64).astype(np.int16))
+    vy = np.ascontiguousarray(np.trunc(y).astype(np.int64).astype(np.int16))
+    colors = map_colors(surface, np.asarray(rgb).reshape(-1, 3))
+    fill = 0 if background is None else int(map_colors(surface, np.asarray([background], dtype=np.float64))[0])
+    masks = np.array(surface.get_masks()[:3], dtype=np.uint32)
+    shifts = np.array(surface.get_shifts()[:3], dtype=np.uint32)
+    width, height = surface.get_size()
+    status = lib.draw_polygons(
+        surface._pixels_address,
+        surface.get_pitch() // 4,
+        width,
+        height,
+        masks.ctypes.data,
+        shifts.ctypes.data,
+        vx.ctypes.data,
+        vy.ctypes.data,
+        vx.shape[0],
+        max(vx.shape[1], 3),
+        colors.ctypes.data,
+        int(background is not None),
+        fill,
+    )
+    if status == -2:
+        raise MemoryError("draw_polygons: out of memory")
+    if status != 0:
+        raise ValueError(f"draw_polygons cannot draw polygons of {vx.shape[1]} vertices")
+
+
+def cull(x: np.ndarray, y: np.ndarray, pad: float, width: float, height: float, margin: float) -> np.ndarray | None:
+    """Indices of the (k, n) polygons with a vertex inside the window padded by `pad` and a bounding box that
+    reaches the window widened by `margin`; None without the compiled library (the caller does it in numpy)."""
+    lib = native()
+    if lib is None:
+        return None
+    x, y = np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64)
+    shown = np.empty(x.shape[0], dtype=np.int32)
+    count = lib.cull(
+        x.ctypes.data, y.ctypes.data, x.shape[0], x.shape[1], pad, width, height, margin, shown.ctypes.data
+    )
+    return shown[:count]
+
+
+def copy_flipped(dst: pygame.Surface, src: pygame.Surface) -> bool:
+    """dst becomes `pygame.transform.flip(src, False, True)`; False (nothing done) where this cannot run."""
+    lib = native()
+    if lib is None or src.mustlock() or dst.mustlock() or dst.get_size() != src.get_size():
+        return False
+    if dst.get_pitch() != src.get_pitch() or dst.get_bitsize() != src.get_bitsize():
+        return False
+    lib.copy_flipped(dst._pixels_address, src._pixels_address, src.get_pitch(), src.get_height())
+    return True

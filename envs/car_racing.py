@@ -28,12 +28,19 @@ from gymnasium.envs.box2d.car_racing import CarRacing
 from envs import gfx
 
 VERIFIED_GYMNASIUM = "1.4.0"
-if gymnasium.__version__ != VERIFIED_GYMNASIUM:
-    warnings.warn(
-        f"FastCarRacing was verified pixel-identical against gymnasium {VERIFIED_GYMNASIUM}, this is "
-        f"{gymnasium.__version__}: run `pytest tests/test_car_racing.py` before trusting it",
-        stacklevel=2,
-    )
+# envs/gfx.c redoes the drawing arithmetic of the SDL_gfx built into this pygame
+VERIFIED_PYGAME = "pygame-ce 2.5.8"
+_installed = {
+    VERIFIED_GYMNASIUM: gymnasium.__version__,
+    VERIFIED_PYGAME: f"{'pygame-ce' if getattr(pygame, 'IS_CE', False) else 'pygame'} {pygame.version.ver}",
+}
+for _verified, _found in _installed.items():
+    if _found != _verified:
+        warnings.warn(
+            f"FastCarRacing was verified pixel-identical with {_verified}, this is {_found}: "
+            "run `pytest tests/test_car_racing.py tests/test_gfx.py` before trusting it",
+            stacklevel=2,
+        )
 
 _RIGHT_ANGLE_TOLERANCE = 1e-5  # pygame's special case reaches ~1e-6 rad
 # Pixels an anti-aliased outline may reach beyond a polygon's bounding box, with room to spare.

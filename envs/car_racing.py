@@ -2,16 +2,18 @@
 
 Stock `step()` spends ~97% of its time drawing: it transforms all ~800 road and grass polygons one vertex at a
 time in Python (to throw ~95% of them away as off screen), loads a font, and draws a frame even when an action
-repeat discards it. This subclass keeps every line of stock physics, reward and drawing code, and changes only
-what is skipped:
+repeat discards it. This subclass keeps every line of stock physics and reward code, and produces the same
+pixels with less work:
 
 - frames inside an action repeat are simulated but not drawn, unless the episode ends on them;
-- polygons are pre-culled in numpy with a safety margin, and the survivors go through stock's own
-  `_draw_colored_polygon`, which transforms them exactly as before and re-applies its exact test. The drawn set,
-  order and coordinates are therefore stock's, and so are the pixels.
+- polygons are transformed in numpy in stock's order of operations (bit-identical), culled with stock's own
+  test plus a bounding-box test against the window, and drawn in stock's order in one call to envs/gfx.c,
+  which redoes pygame's SDL_gfx arithmetic (or by pygame itself, where gfx.c cannot be built);
+- the background fill, the flip and the font are done once per frame or once per env, not per polygon.
 
-Whether that holds for the installed gymnasium is checked by tests/test_car_racing.py against the stock class;
-`VERIFIED_GYMNASIUM` is the version those tests were last run on.
+Whether that holds for the installed gymnasium and pygame is checked by tests/test_car_racing.py against the
+stock class and by tests/test_gfx.py against pygame; `VERIFIED_GYMNASIUM` and `VERIFIED_PYGAME` are the
+versions those tests were last run on.
 """
 
 from __future__ import annotations
@@ -99,10 +101,13 @@ def _visible(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     are wholly off screen and change nothing. With exact coordinates, this applies stock's test and then drops
     polygons whose bounding box, widened by the anti-aliased edge, misses the window.
     """
+    shown = gfx.cull(x, y, stock.MAX_SHAPE_DIM, stock.WINDOW_W, stock.WINDOW_H, _EDGE_MARGIN)
+    return _visible_numpy(x, y) if shown is None else shown
+
+
+def _visible_numpy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """_visible where the compiled library is missing, and the reference it is tested against."""
     pad, w, h, m = stock.MAX_SHAPE_DIM, stock.WINDOW_W, stock.WINDOW_H, _EDGE_MARGIN
-    shown = gfx.cull(x, y, pad, w, h, m)
-    if shown is not None:
-        return shown
     stock_draws = ((x >= -pad) & (x <= w + pad) & (y >= -pad) & (y <= h + pad)).any(axis=-1)
     on_screen = (x.max(-1) >= -m) & (x.min(-1) <= w + m) & (y.max(-1) >= -m) & (y.min(-1) <= h + m)
     return np.flatnonzero(stock_draws & on_screen)

@@ -150,7 +150,6 @@ def test_compiled_culling_matches_numpys():
     rng = np.random.default_rng(3)
     for _ in range(50):
         x, y = rng.uniform(-1500, 2500, (300, 4)), rng.uniform(-1500, 2300, (300, 4))
-        pad, w, h, m = car_racing.stock.MAX_SHAPE_DIM, 1000, 800, car_racing._EDGE_MARGIN
-        stock_draws = ((x >= -pad) & (x <= w + pad) & (y >= -pad) & (y <= h + pad)).any(axis=-1)
-        on_screen = (x.max(-1) >= -m) & (x.min(-1) <= w + m) & (y.max(-1) >= -m) & (y.min(-1) <= h + m)
-        assert gfx.cull(x, y, pad, w, h, m).tolist() == np.flatnonzero(stock_draws & on_screen).tolist()
+        expected = car_racing._visible_numpy(x, y)
+        assert 0 < len(expected) < 300
+        assert car_racing._visible(x, y).tolist() == expected.tolist()

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Train A3C on every core: ./mpirun.sh [-n NPROCS] [--hostfile FILE] [training options...]   (--help lists them)
+# Train A3C on every core: ./mpirun.sh [-n NPROCS] [--hostfile FILE] [--max-restarts K] [training options...]
+# (--help lists the training options). --max-restarts K relaunches a run that crashed with --resume, K times.
 #
 # On first use it creates .venv here and installs the package into it, unless the active Python environment
 # can already import a3c. NPROCS defaults to cores + 1: rank 0 applies gradients, every other rank is a worker.
@@ -34,19 +35,55 @@ mpi_env() {
     export OMPI_MCA_rmaps_base_oversubscribe=1 PRTE_MCA_rmaps_default_mapping_policy=:oversubscribe
 }
 
+# run_job MPIRUN ARGS...: the job in its own session, so a terminal's Ctrl-C reaches only this script, which
+# turns it (and a scheduler's TERM or a HUP) into SIGUSR1. mpirun forwards that to every rank and lets the job
+# end in order, where its own answer to INT or TERM is to kill every rank within half a second. A second
+# signal asks mpirun for that hard stop. Sets job_rc and job_signal.
+run_job() {
+    job_signal=""
+    setsid "$@" &
+    local child=$!
+    # shellcheck disable=SC2064
+    for s in INT TERM HUP; do trap "forward_stop $s $child" "$s"; done
+    while kill -0 "$child" 2>/dev/null; do
+        wait "$child" 2>/dev/null || true
+    done
+    set +e
+    wait "$child" 2>/dev/null
+    job_rc=$?
+    set -e
+    trap - INT TERM HUP
+}
+
+forward_stop() {
+    if [ -z "$job_signal" ]; then
+        job_signal="$1"
+        echo "mpirun.sh: SIG$1: asking every rank to stop after writing last.pt (again to stop at once)" >&2
+        kill -USR1 "$2" 2>/dev/null || true
+    else
+        kill -TERM "$2" 2>/dev/null || true
+    fi
+}
+
 main() {
-    local nprocs="" hostfile="" args=()
+    local nprocs="" hostfile="" max_restarts=0 args=()
     while [ $# -gt 0 ]; do
         case "$1" in
             -n|-np) [ $# -ge 2 ] || { echo "mpirun.sh: error: $1 needs a number" >&2; exit 2; }
                     nprocs="$2"; shift 2 ;;
             --hostfile) [ $# -ge 2 ] || { echo "mpirun.sh: error: --hostfile needs a file" >&2; exit 2; }
                         hostfile="$2"; shift 2 ;;
+            --max-restarts) [ $# -ge 2 ] || { echo "mpirun.sh: error: --max-restarts needs a number" >&2; exit 2; }
+                            max_restarts="$2"; shift 2 ;;
             *) args+=("$1"); shift ;;
         esac
     done
     if [ -n "$nprocs" ] && ! [[ "$nprocs" =~ ^[0-9]+$ && "$nprocs" -ge 2 ]]; then
         echo "mpirun.sh: error: -n must be a whole number >= 2 (rank 0 plus at least one worker), got '$nprocs'" >&2
+        exit 2
+    fi
+    if ! [[ "$max_restarts" =~ ^[0-9]+$ ]]; then
+        echo "mpirun.sh: error: --max-restarts must be a whole number >= 0, got '$max_restarts'" >&2
         exit 2
     fi
     if [ -n "$hostfile" ] && ! [ -r "$hostfile" ]; then
@@ -61,15 +98,31 @@ main() {
             exec "$py" -m a3c.train --help
         fi
     done
-    # Check the options before any rank starts: a bad value gets one line, not a job abort.
-    "$py" -m a3c.config "${args[@]+"${args[@]}"}" || exit $?
+    # Check the options before any rank starts: a bad value gets one line, not a job abort. It also names the
+    # run folder, so that a restart can resume it.
+    local run_dir resume=()
+    run_dir="$("$py" -m a3c.config --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
     mpi_env
     local mpirun
     mpirun="$(dirname "$py")/mpirun"
     [ -x "$mpirun" ] || mpirun="mpirun"
-    exec "$mpirun" -n "$nprocs" ${hostfile:+--hostfile "$hostfile"} \
-        -x OMP_NUM_THREADS -x PYTHONUNBUFFERED=1 \
-        "$py" -m mpi4py -m a3c.train "${args[@]+"${args[@]}"}"
+    local restarts=0
+    while true; do
+        run_job "$mpirun" -n "$nprocs" ${hostfile:+--hostfile "$hostfile"} \
+            -x OMP_NUM_THREADS -x PYTHONUNBUFFERED=1 -x SDL_NO_SIGNAL_HANDLERS=1 \
+            "$py" -m mpi4py -m a3c.train --run-dir "$run_dir" "${args[@]+"${args[@]}"}" "${resume[@]+"${resume[@]}"}"
+        if [ -n "$job_signal" ]; then
+            case "$job_signal" in INT) exit 130 ;; TERM) exit 143 ;; *) exit 129 ;; esac
+        fi
+        # 0: done; 2: a user mistake, which a restart would only repeat
+        if [ "$job_rc" -eq 0 ] || [ "$job_rc" -eq 2 ] || [ "$restarts" -ge "$max_restarts" ]; then
+            exit "$job_rc"
+        fi
+        restarts=$((restarts + 1))
+        echo "mpirun.sh: the run ended with exit code $job_rc; restart $restarts of $max_restarts: --resume $run_dir" >&2
+        resume=(--resume "$run_dir")
+        sleep 2
+    done
 }
 
 if [ "${BASH_SOURCE[0]}" = "$0" ]; then

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pickle
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from a3c.config import Config, ConfigError
@@ -22,7 +24,8 @@ class CheckpointError(Exception):
 def save(path: Path, state: dict) -> None:
     """Write to a temporary file in the same folder, then rename over `path`.
 
-    A crash or a full disk mid-write leaves the old checkpoint untouched: rename is atomic on POSIX.
+    A crash or a full disk mid-write leaves the old checkpoint untouched: rename is atomic on POSIX. A failed
+    write raises OSError.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
@@ -32,6 +35,10 @@ def save(path: Path, state: dict) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except RuntimeError as e:
+        # torch's zip writer turns a failed write (a full disk) into a RuntimeError raised over the OSError
+        cause = e.__context__ if isinstance(e.__context__, OSError) else None
+        raise OSError(getattr(cause, "errno", None), getattr(cause, "strerror", None) or str(e)[:200]) from e
     finally:
         tmp.unlink(missing_ok=True)
     dir_fd = os.open(path.parent, os.O_RDONLY)
@@ -75,3 +82,13 @@ def load_model(path: Path):
         first = str(e).strip().splitlines()
         raise CheckpointError(f"{path}: weights do not fit the network ({' '.join(first[:2])[:200]})") from None
     return cfg, model, state
+
+
+def params_digest(params: np.ndarray) -> str:
+    """sha256 of a flat float32 parameter vector, to show two copies of a network are the same bits."""
+    return hashlib.sha256(np.ascontiguousarray(params, dtype=np.float32).tobytes()).hexdigest()
+
+
+def model_digest(model: torch.nn.Module) -> str:
+    """params_digest of a model, its parameters in the order rank 0 and the workers lay them out."""
+    return params_digest(np.concatenate([p.detach().cpu().numpy().ravel() for p in model.parameters()]))

@@ -27,8 +27,8 @@ TAG_PARAMS = 12
 MAX_EPISODES = 4  # a rollout stops at an episode end, so one slot is used; the rest is headroom
 
 # Gradient header: int32 slots, then float32 slots.
-G_VERSION, G_STEPS, G_FRAMES, G_EPISODES = 0, 1, 2, 3
-G_EP_LEN = 4  # MAX_EPISODES slots
+G_VERSION, G_STEPS, G_FRAMES, G_EPISODES, G_STATUS, G_ENV_RESTARTS = 0, 1, 2, 3, 4, 5
+G_EP_LEN = 6  # MAX_EPISODES slots
 G_INTS = G_EP_LEN + MAX_EPISODES
 G_POLICY_LOSS, G_VALUE_LOSS, G_ENTROPY, G_GRAD_NORM = G_INTS, G_INTS + 1, G_INTS + 2, G_INTS + 3
 G_EP_RETURN = G_INTS + 4
@@ -38,6 +38,8 @@ GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 P_VERSION, P_COMMAND = 0, 1
 PARAMS_HEADER = 2
 CMD_TRAIN, CMD_STOP = 0, 1
+# G_STATUS: a gradient, or a worker whose env keeps failing (no gradient; it waits to be told to stop)
+STATUS_OK, STATUS_FAILED = 0, 1
 
 
 class Message:
@@ -54,10 +56,13 @@ class GradientMessage(Message):
     def __init__(self, n_params: int):
         super().__init__(GRAD_HEADER, n_params)
 
-    def write_header(self, version, steps, frames, policy_loss, value_loss, entropy, grad_norm, episodes=()):
+    def write_header(
+        self, version, steps, frames, policy_loss, value_loss, entropy, grad_norm, episodes=(), env_restarts=0
+    ):
         if len(episodes) > MAX_EPISODES:
             raise ValueError(f"at most {MAX_EPISODES} episodes fit in one message, got {len(episodes)}")
         self.ints[[G_VERSION, G_STEPS, G_FRAMES, G_EPISODES]] = version, steps, frames, len(episodes)
+        self.ints[[G_STATUS, G_ENV_RESTARTS]] = STATUS_OK, env_restarts
         self.header[[G_POLICY_LOSS, G_VALUE_LOSS, G_ENTROPY, G_GRAD_NORM]] = (
             policy_loss,
             value_loss,
@@ -78,9 +83,13 @@ class ParamsMessage(Message):
         super().__init__(PARAMS_HEADER, n_params)
 
 
-def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None) -> None:
+def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None, give_up=None) -> bool:
+    """Poll until the request completes (True), or until give_up() says to stop waiting (False)."""
     while not request.Test(status):
+        if give_up is not None and give_up():
+            return False
         time.sleep(poll)
+    return True
 
 
 def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: MPI.Status) -> int | None:

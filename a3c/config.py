@@ -32,6 +32,9 @@ class Config:
     """env frames (not agent steps) to train for, summed over all workers"""
     run_dir: str = ""
     """where config.json, tensorboard events and checkpoints go; empty means runs/<env-id>__<time>"""
+    resume: str = ""
+    """a run folder to continue from its checkpoints/last.pt and config.json; options given with it override
+    the saved ones (not those that shape the network)"""
     seed: int = 1
     """base seed; rank r seeds its env and torch with seed + 10000 * r"""
     checkpoint_interval: float = 300.0
@@ -83,6 +86,13 @@ class Config:
     hidden_size: int = 256
     """units in the dense layer after the convolutions"""
 
+    # Health
+    collapse_drop: float = 0.0
+    """reward-collapse guard: when the moving-average return falls this far below its best, rank 0 reloads
+    best.pt's weights and optimizer state; 0 turns the guard off"""
+    max_rollbacks: int = 3
+    """rollbacks to the same best.pt before the guard gives up on it until a new best"""
+
     # Processes
     poll_interval: float = 0.001
     """seconds a rank sleeps between polls while it waits for a message, so waiting costs no core"""
@@ -98,7 +108,7 @@ class Config:
             value = getattr(self, name)
             if not value > 0 or value == float("inf"):
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
-        for name in ("entropy_coef", "value_coef", "poll_interval"):
+        for name in ("entropy_coef", "value_coef", "poll_interval", "collapse_drop"):
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1:
@@ -107,6 +117,10 @@ class Config:
             raise ConfigError(f"--rmsprop-alpha must be in [0, 1), got {self.rmsprop_alpha}")
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
+        if self.max_rollbacks < 0:
+            raise ConfigError(f"--max-rollbacks must be >= 0, got {self.max_rollbacks}")
+        if self.resume and self.run_dir and Path(self.run_dir).resolve() != Path(self.resume).resolve():
+            raise ConfigError(f"--run-dir {self.run_dir} and --resume {self.resume} name different folders")
         for name, hint in typing.get_type_hints(Config).items():
             if typing.get_origin(hint) is Literal and getattr(self, name) not in typing.get_args(hint):
                 choices = ", ".join(typing.get_args(hint))
@@ -114,6 +128,8 @@ class Config:
         return self
 
     def resolved_run_dir(self) -> Path:
+        if self.resume:
+            return Path(self.resume)
         if self.run_dir:
             return Path(self.run_dir)
         return Path("runs") / f"{self.env_id}__{time.strftime('%Y%m%d-%H%M%S')}"
@@ -152,11 +168,13 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser(prog: str = "a3c.train") -> argparse.ArgumentParser:
+def build_parser(prog: str = "a3c.train", defaults: bool = True) -> argparse.ArgumentParser:
+    """The CLI, one flag per Config field; without defaults, parsing returns only the options given."""
     parser = _Parser(
         prog=prog,
         description="A3C on CarRacing over MPI. Rank 0 applies gradients; ranks 1..N-1 are workers.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        argument_default=None if defaults else argparse.SUPPRESS,
     )
     # So that `--lr -1e-3` reads as a negative number (and is refused as such), not as an unknown option.
     parser._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -164,7 +182,9 @@ def build_parser(prog: str = "a3c.train") -> argparse.ArgumentParser:
     hints = typing.get_type_hints(Config)
     for f in dataclasses.fields(Config):
         hint = hints[f.name]
-        kwargs: dict = {"default": f.default, "help": docs[f.name], "dest": f.name}
+        kwargs: dict = {"help": docs[f.name], "dest": f.name}
+        if defaults:
+            kwargs["default"] = f.default
         if typing.get_origin(hint) is Literal:
             kwargs["choices"] = typing.get_args(hint)
             kwargs["type"] = str
@@ -180,22 +200,73 @@ def parse_args(argv: list[str] | None = None) -> Config:
     return Config(**vars(args)).validate()
 
 
+def given_options(argv: list[str]) -> dict:
+    """The options a command line sets explicitly, as Config field names and parsed values."""
+    return vars(build_parser(defaults=False).parse_args(argv))
+
+
+# Options that decide the network's shape or its inputs and outputs: a checkpoint only fits its own.
+NETWORK_OPTIONS = ("model", "hidden_size", "frame_stack", "action_set")
+
+
+def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:
+    """The saved config of run_dir with the options given on the command line applied, and those changes.
+
+    Raises ConfigError for a folder that holds no run, and for a change the checkpoint cannot follow.
+    """
+    path = run_dir / "config.json"
+    if not run_dir.is_dir():
+        raise ConfigError(f"--resume {run_dir}: no such run folder")
+    if not (run_dir / "checkpoints" / "last.pt").is_file():
+        raise ConfigError(f"--resume {run_dir}: it holds no checkpoints/last.pt to continue from")
+    try:
+        saved = Config.from_dict(json.loads(path.read_text())["config"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"--resume {run_dir}: cannot read {path.name} ({e})") from None
+    changes = {}
+    for name, value in given.items():
+        if name in ("resume", "run_dir") or getattr(saved, name) == value:
+            continue
+        if name in NETWORK_OPTIONS:
+            raise ConfigError(
+                f"{flag(name)} cannot change on --resume: the checkpoint's network was built with "
+                f"{flag(name)} {getattr(saved, name)}"
+            )
+        changes[name] = {"was": getattr(saved, name), "now": value}
+    merged = dataclasses.replace(saved, **{k: v["now"] for k, v in changes.items()})
+    merged.resume, merged.run_dir = str(run_dir), str(run_dir)
+    return merged.validate(), changes
+
+
 def check_run_dir(run_dir: Path) -> None:
     """Refuse to mix two runs in one folder."""
     if run_dir.exists() and (any(run_dir.glob("events.out.tfevents.*")) or (run_dir / "config.json").exists()):
-        raise ConfigError(f"--run-dir {run_dir} already holds a run; choose another folder")
+        raise ConfigError(f"--run-dir {run_dir} already holds a run; continue it with --resume {run_dir}")
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"--run-dir {run_dir} exists and is not a folder")
 
 
-def write_config(cfg: Config, run_dir: Path, world_size: int) -> None:
-    seeds = {"master": cfg.seed, "workers": {str(r): worker_seed(cfg.seed, r) for r in range(1, world_size)}}
-    data = {"config": cfg.to_dict(), "world_size": world_size, "seeds": seeds}
-    (run_dir / "config.json").write_text(json.dumps(data, indent=2) + "\n")
+def write_config(cfg: Config, run_dir: Path, world_size: int, start_step: int = 0, changes: dict | None = None):
+    """config.json: the config in force, the seeds, and on a resume a record of where and what changed."""
+    path = run_dir / "config.json"
+    resumes = json.loads(path.read_text()).get("resumes", []) if start_step and path.exists() else []
+    seeds = {r: worker_seed(cfg.seed, r, start_step) for r in range(1, world_size)}
+    if start_step:
+        resumes.append({"global_step": start_step, "changes": changes or {}, "world_size": world_size, "seeds": seeds})
+    data = {
+        "config": cfg.to_dict(),
+        "world_size": world_size,
+        "seeds": {"master": cfg.seed, "workers": {str(r): worker_seed(cfg.seed, r) for r in range(1, world_size)}},
+        "resumes": resumes,
+    }
+    tmp = path.with_name(".config.json.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
 
 
-def worker_seed(seed: int, rank: int) -> int:
-    return seed + 10_000 * rank
+def worker_seed(seed: int, rank: int, start_step: int = 0) -> int:
+    """Rank r's seed; a resumed run adds the step it resumed at, so it does not replay the first episodes."""
+    return seed + 10_000 * rank + start_step
 
 
 def hparams_markdown(cfg: Config) -> str:
@@ -203,14 +274,30 @@ def hparams_markdown(cfg: Config) -> str:
     return "|param|value|\n|-|-|\n" + rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Check a training command line without starting MPI (mpirun.sh calls this first)."""
-    try:
-        cfg = parse_args(argv)
+def preflight(argv: list[str]) -> Config:
+    """The config a command line means, checked as far as possible without torch or MPI."""
+    cfg = parse_args(argv)
+    if cfg.resume:
+        cfg, _ = resumed_config(Path(cfg.resume), given_options(argv))
+    else:
         check_run_dir(cfg.resolved_run_dir())
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Check a training command line without starting MPI (mpirun.sh calls this first).
+
+    With --print-run-dir first, also prints the folder the run will use, which mpirun.sh needs to resume it.
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    print_dir = argv[:1] == ["--print-run-dir"]
+    try:
+        cfg = preflight(argv[1:] if print_dir else argv)
     except ConfigError as e:
         print(f"a3c.train: error: {e}", file=sys.stderr)
         return 2
+    if print_dir:
+        print(cfg.resolved_run_dir())
     return 0
 
 

@@ -19,6 +19,7 @@ from a3c import checkpoint, comm
 from a3c.config import Config
 from a3c.model import build_model, flatten_parameters, num_parameters
 from a3c.monitor import Monitor
+from a3c.shutdown import StopRequest
 
 
 def make_optimizer(cfg: Config, params) -> torch.optim.Optimizer:
@@ -41,8 +42,8 @@ def learning_rate(cfg: Config, global_step: int) -> float:
 
 
 class Master:
-    def __init__(self, cfg: Config, world: MPI.Comm, run_dir: Path):
-        self.cfg, self.world, self.run_dir = cfg, world, run_dir
+    def __init__(self, cfg: Config, world: MPI.Comm, run_dir: Path, stop: StopRequest, resume: dict | None = None):
+        self.cfg, self.world, self.run_dir, self.stop = cfg, world, run_dir, stop
         self.workers = list(range(1, world.size))
         self.obs_shape, self.n_actions = envs.spaces(cfg)
         torch.manual_seed(cfg.seed)
@@ -54,14 +55,43 @@ class Master:
         self.inbox = [comm.GradientMessage(n) for _ in self.workers]
         self.outbox = [comm.ParamsMessage(n) for _ in self.workers]
         self.sending = [MPI.REQUEST_NULL for _ in self.workers]
-        self.global_step = self.updates = self.episodes = self.rejected = 0
+        self.global_step = self.updates = self.episodes = self.rejected = self.env_restarts = 0
+        self.rollbacks = self.rollbacks_to_best = self.stale_dropped = self.save_failures = 0
+        self.rollback_version = 0  # gradients computed on parameters older than a rollback are dropped
         self.best_return = -float("inf")
+        self.trained_seconds = 0.0  # over every segment of a resumed run
+        returns = []
+        if resume is not None:
+            returns = self.restore(resume)
+        self.start_step, self.start_updates = self.global_step, self.updates
+        self.stopping = ""  # why the run is ending early, once it is
+        self.stop_saved = self.failed = False
+        self.stop_deadline = 0.0
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self.monitor = Monitor(cfg, run_dir)
+        self.monitor = Monitor(cfg, run_dir, start_step=self.start_step, returns=returns)
+
+    def restore(self, state: dict) -> list[float]:
+        """Continue from a checkpoint: weights, optimizer, counters and the lr schedule's position (global_step).
+
+        Rank 0 draws no random numbers after building the network, so only torch's generator is restored; the
+        workers reseed from (seed, rank, resume step), see config.worker_seed.
+        """
+        self.model.load_state_dict(state["model"])  # copies into the tensors that view self.params
+        self.optimizer.load_state_dict(state["optimizer"])
+        for name in ("global_step", "updates", "episodes", "rejected", "env_restarts", "rollbacks"):
+            setattr(self, name, int(state.get(name, 0)))
+        self.rollbacks_to_best = int(state.get("rollbacks_to_best", 0))
+        self.best_return = float(state.get("best_return", -float("inf")))
+        self.trained_seconds = float(state.get("trained_seconds", 0.0))
+        self.rollback_version = int(state.get("rollback_version", 0))
+        if "torch_rng" in state:
+            torch.set_rng_state(state["torch_rng"])
+        return [float(r) for r in state.get("returns", [])]
 
     def reply(self, i: int, command: int) -> None:
         """Send the current parameters to worker i, tagged with their version."""
-        comm.wait(self.sending[i], self.cfg.poll_interval)  # the previous send to i must be done with its buffer
+        # the previous send to i must be done with its buffer
+        comm.wait(self.sending[i], self.cfg.poll_interval, give_up=self.past_deadline)
         out = self.outbox[i]
         out.ints[comm.P_VERSION], out.ints[comm.P_COMMAND] = self.updates, command
         out.payload[:] = self.params
@@ -88,6 +118,7 @@ class Master:
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         ints, h = msg.ints, msg.header
         self.global_step += int(ints[comm.G_FRAMES])
+        self.env_restarts += int(ints[comm.G_ENV_RESTARTS])
         self.monitor.record_update(
             float(h[comm.G_POLICY_LOSS]),
             float(h[comm.G_VALUE_LOSS]),
@@ -99,9 +130,50 @@ class Master:
             self.episodes += 1
             self.monitor.record_episode(ret, length, self.global_step)
         window = self.monitor.returns
-        if len(window) >= min(10, self.cfg.return_window) and self.monitor.mean_return() > self.best_return:
-            self.best_return = self.monitor.mean_return()
+        if not window:
+            return
+        mean = self.monitor.mean_return()
+        if len(window) >= min(10, self.cfg.return_window) and mean > self.best_return:
+            self.best_return, self.rollbacks_to_best = mean, 0
             self.save("best.pt")
+        elif self.collapsed(mean):
+            self.roll_back(mean)
+
+    def collapsed(self, mean: float) -> bool:
+        """The guard fires on a full window of episodes that fell collapse_drop below the best, and gives up on
+        a best.pt after max_rollbacks returns to it, so it can never loop on one rollback."""
+        cfg = self.cfg
+        return (
+            cfg.collapse_drop > 0
+            and len(self.monitor.returns) == cfg.return_window
+            and mean < self.best_return - cfg.collapse_drop
+            and self.rollbacks_to_best < cfg.max_rollbacks
+            and (self.run_dir / "checkpoints" / "best.pt").exists()
+        )
+
+    def roll_back(self, mean: float) -> None:
+        path = self.run_dir / "checkpoints" / "best.pt"
+        try:
+            best = checkpoint.load(path)
+            self.model.load_state_dict(best["model"])
+            self.optimizer.load_state_dict(best["optimizer"])
+        except (checkpoint.CheckpointError, RuntimeError, ValueError, KeyError) as e:
+            print(f"a3c: reward-collapse guard: cannot load {path} ({e}); carrying on", flush=True)
+            self.rollbacks_to_best = self.cfg.max_rollbacks
+            return
+        self.rollbacks += 1
+        self.rollbacks_to_best += 1
+        # The version moves on, never back: workers' lag stays meaningful, and gradients computed on the
+        # collapsed parameters are recognisable by their older version.
+        self.updates += 1
+        self.rollback_version = self.updates
+        self.monitor.returns.clear()  # the guard judges the restored policy on its own episodes
+        print(
+            f"a3c: reward collapse at frame {self.global_step:,}: moving average {mean:.1f} against best "
+            f"{self.best_return:.1f}; reloaded best.pt (rollback {self.rollbacks_to_best} of at most "
+            f"{self.cfg.max_rollbacks} to it)",
+            flush=True,
+        )
 
     def state(self) -> dict:
         return {
@@ -112,36 +184,80 @@ class Master:
             "episodes": self.episodes,
             "best_return": self.best_return,
             "moving_average_return": self.monitor.mean_return(),
-            "rejected_gradients": self.rejected,
+            "returns": list(self.monitor.returns),
+            "rejected": self.rejected,
+            "env_restarts": self.env_restarts,
+            "rollbacks": self.rollbacks,
+            "rollbacks_to_best": self.rollbacks_to_best,
+            "rollback_version": self.rollback_version,
+            "trained_seconds": self.trained_seconds + time.monotonic() - self.segment_start,
+            "torch_rng": torch.get_rng_state(),
             "config": self.cfg.to_dict(),
             "obs_shape": list(self.obs_shape),
             "n_actions": self.n_actions,
             "world_size": self.world.size,
         }
 
-    def save(self, name: str) -> None:
-        checkpoint.save(self.run_dir / "checkpoints" / name, self.state())
+    def save(self, name: str) -> bool:
+        """Write a checkpoint; a failure (a full disk) keeps the previous file, is reported, and is retried."""
+        try:
+            checkpoint.save(self.run_dir / "checkpoints" / name, self.state())
+            return True
+        except OSError as e:
+            self.save_failures += 1
+            print(f"a3c: could not write {name} ({e.strerror or e}); the previous {name} is kept", flush=True)
+            return False
 
     def handle(self, i: int, status: MPI.Status) -> bool:
         """Apply worker i's gradient and send it fresh parameters; False once it has been told to stop."""
         msg = self.inbox[i]
         if comm.received_floats(status) != len(msg.buf):
             raise RuntimeError(f"rank {self.workers[i]} sent {comm.received_floats(status)} floats, not {len(msg.buf)}")
-        if self.global_step >= self.cfg.total_steps:
+        if int(msg.ints[comm.G_STATUS]) == comm.STATUS_FAILED:
+            self.fail(f"rank {self.workers[i]}'s env failed {int(msg.ints[comm.G_ENV_RESTARTS])} times in a row")
+        if self.stopping or self.global_step >= self.cfg.total_steps:
             self.reply(i, comm.CMD_STOP)
             return False
+        version = int(msg.ints[comm.G_VERSION])
         # Updates other workers applied since this gradient's parameters were sent.
-        lag = self.updates - int(msg.ints[comm.G_VERSION])
-        self.apply(msg)
+        lag = self.updates - version
+        if version < self.rollback_version:
+            self.stale_dropped += 1
+        else:
+            self.apply(msg)
         self.account(msg, lag)
         self.reply(i, comm.CMD_TRAIN)
         return True
 
-    def periodic(self, now: float, final: bool = False) -> None:
-        """Checkpoint and log on their own clocks; cheap enough to call after every message."""
+    def fail(self, reason: str) -> None:
+        print(f"a3c: {reason}; stopping the run (its traceback is above)", flush=True)
+        self.failed = True
+        self.begin_stop(reason)
+
+    def begin_stop(self, reason: str) -> None:
+        """Write last.pt first, in case the stop is mpirun's SIGTERM with its SIGKILL a quarter second behind.
+
+        No gradient is applied after this, so that checkpoint is the final one.
+        """
+        if self.stopping:
+            return
+        self.stopping = reason
+        self.stop_saved = self.save("last.pt")
+        self.stop_deadline = time.monotonic() + 8.0  # then give up on workers that do not report in
+        print(f"a3c: {reason}: last.pt written at frame {self.global_step:,}; stopping the workers", flush=True)
+
+    def past_deadline(self) -> bool:
+        return bool(self.stopping) and time.monotonic() > self.stop_deadline
+
+    def periodic(self, now: float, final: bool = False) -> bool:
+        """Checkpoint and log on their own clocks; cheap enough to call after every message.
+
+        Returns False if the final checkpoint could not be written.
+        """
         cfg = self.cfg
-        if final or now - self.last_checkpoint >= cfg.checkpoint_interval:
-            self.save("last.pt")
+        saved = self.stop_saved if self.stopping else True
+        if not self.stopping and (final or now - self.last_checkpoint >= cfg.checkpoint_interval):
+            saved = self.save("last.pt")
             self.last_checkpoint = now
         if final or self.monitor.due(now):
             cpu, wall = time.process_time(), time.monotonic()
@@ -150,21 +266,40 @@ class Master:
                 "perf/master_cpu": (cpu - cpu0) / max(wall - wall0, 1e-9),
                 "perf/master_busy": (self.busy - busy0) / max(wall - wall0, 1e-9),
                 "health/rejected_gradients": self.rejected,
+                "health/rollbacks": self.rollbacks,
+                "health/env_restarts": self.env_restarts,
+                "health/checkpoint_failures": self.save_failures,
             }
             self.marks = (cpu, wall, self.busy)
             lr = learning_rate(cfg, self.global_step)
             self.monitor.log(self.global_step, self.updates, self.episodes, lr, extra, self.best_return)
+        return saved
 
     def run(self) -> dict:
         poll = self.cfg.poll_interval
+        start = self.segment_start = self.last_checkpoint = time.monotonic()
+        for stale in (self.run_dir / "checkpoints").glob(".*.tmp*"):  # left by a writer killed mid-write
+            stale.unlink(missing_ok=True)
+        # A checkpoint from the first second on, so that a crash at any moment leaves something to resume.
+        if not (self.run_dir / "checkpoints" / "last.pt").exists():
+            self.save("last.pt")
+        start_digest = checkpoint.params_digest(self.params)
         for i in range(len(self.workers)):
             self.reply(i, comm.CMD_TRAIN)
         receiving = [self.listen(i) for i in range(len(self.workers))]
         status = MPI.Status()
-        start = self.last_checkpoint = time.monotonic()
         cpu_start, self.busy = time.process_time(), 0.0
         self.marks = (cpu_start, start, 0.0)
         while any(r != MPI.REQUEST_NULL for r in receiving):
+            if self.stop.requested():
+                self.begin_stop(self.stop.name())
+            if self.past_deadline():
+                silent = [self.workers[i] for i, r in enumerate(receiving) if r != MPI.REQUEST_NULL]
+                print(f"a3c: ranks {silent} did not report within 8 s; leaving them", flush=True)
+                for r in receiving:
+                    if r != MPI.REQUEST_NULL:
+                        r.Cancel()
+                break
             i = comm.wait_any(receiving, poll, timeout=0.5, status=status)
             if i is not None:
                 t0 = time.perf_counter()
@@ -172,20 +307,30 @@ class Master:
                 self.busy += time.perf_counter() - t0
             self.periodic(time.monotonic())
         for request in self.sending:
-            comm.wait(request, poll)
+            comm.wait(request, poll, give_up=self.past_deadline)
         wall = time.monotonic() - start
-        self.periodic(time.monotonic(), final=True)
+        saved = self.periodic(time.monotonic(), final=True)
         self.monitor.close()
         return {
             "global_step": self.global_step,
+            "start_step": self.start_step,
+            "start_params_sha256": start_digest,
             "updates": self.updates,
             "episodes": self.episodes,
             "wall_seconds": wall,
-            "fps": self.global_step / wall,
+            "trained_seconds": self.trained_seconds + wall,
+            "fps": (self.global_step - self.start_step) / wall,
             "master_cpu_share": (time.process_time() - cpu_start) / wall,
             "master_busy_share": self.busy / wall,
-            "master_ms_per_gradient": 1000 * self.busy / max(self.updates, 1),
+            "master_ms_per_gradient": 1000 * self.busy / max(self.updates - self.start_updates, 1),
             "rejected_gradients": self.rejected,
+            "stale_gradients_dropped": self.stale_dropped,
+            "env_restarts": self.env_restarts,
+            "rollbacks": self.rollbacks,
+            "checkpoint_failures": self.save_failures,
+            "final_checkpoint_written": saved,
+            "stopped_early": self.stopping,
+            "worker_failed": self.failed,
             "best_return": self.best_return,
             "mean_return": self.monitor.mean_return(),
         }

@@ -25,18 +25,22 @@ def hms(seconds: float) -> str:
 class Monitor:
     """Aggregates per-update statistics between log points, so the apply loop only appends to lists."""
 
-    def __init__(self, cfg: Config, run_dir: Path):
+    def __init__(self, cfg: Config, run_dir: Path, start_step: int = 0, returns=()):
+        """start_step > 0 continues a run's curves: points the interrupted run wrote past its checkpoint are
+        purged (tensorboard's purge_step), so no step appears twice or goes back."""
         self.cfg = cfg
-        self.writer = SummaryWriter(log_dir=str(run_dir))
-        self.writer.add_text("hyperparameters", hparams_markdown(cfg))
-        # Written into this run's own event file, not a sub-run, so the HParams tab links to these curves.
-        for summary in hparams(cfg.to_dict(), {"charts/episodic_return": 0.0}):
-            self.writer.file_writer.add_summary(summary)
-        self.returns: deque[float] = deque(maxlen=cfg.return_window)
+        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=start_step or None)
+        if not start_step:
+            self.writer.add_text("hyperparameters", hparams_markdown(cfg))
+            # Written into this run's own event file, not a sub-run, so the HParams tab links to these curves.
+            for summary in hparams(cfg.to_dict(), {"charts/episodic_return": 0.0}):
+                self.writer.file_writer.add_summary(summary)
+        self.returns: deque[float] = deque(returns, maxlen=cfg.return_window)
         self.updates: list[tuple[float, float, float, float]] = []
         self.lags: list[int] = []
         self.start = self.last_time = time.monotonic()
-        self.last_frames = 0
+        self.start_frames = self.last_frames = start_step
+        self.last_logged = -1
 
     def record_update(self, policy_loss: float, value_loss: float, entropy: float, grad_norm: float, lag: int):
         self.updates.append((policy_loss, value_loss, entropy, grad_norm))
@@ -54,6 +58,9 @@ class Monitor:
         return now - self.last_time >= self.cfg.log_interval
 
     def log(self, step: int, updates: int, episodes: int, lr: float, extra: dict[str, float], best: float) -> None:
+        if step == self.last_logged:
+            return  # nothing trained since the last point (the final log right after a regular one)
+        self.last_logged = step
         now = time.monotonic()
         fps = (step - self.last_frames) / max(now - self.last_time, 1e-9)
         w = self.writer
@@ -77,7 +84,7 @@ class Monitor:
 
     def console(self, step: int, fps: float, updates: int, episodes: int, best: float, now: float) -> None:
         total = self.cfg.total_steps
-        overall_fps = step / max(now - self.start, 1e-9)
+        overall_fps = (step - self.start_frames) / max(now - self.start, 1e-9)
         eta = (total - step) / overall_fps if overall_fps > 0 else float("inf")
         line = (
             f"[{100 * step / total:5.1f}%] frames {step:,}/{total:,}  fps {fps:,.0f}  updates {updates:,}  "
@@ -86,6 +93,10 @@ class Monitor:
         )
         # One plain line per interval: mpirun forwards output through a pty, and "\r" would garble log files.
         print(line, flush=True)
+
+    def note(self, tag: str, text: str, step: int) -> None:
+        self.writer.add_text(tag, text, step)
+        self.writer.flush()
 
     def close(self) -> None:
         self.writer.close()

@@ -1,4 +1,8 @@
-"""Entry point: `mpirun -n N python -m mpi4py -m a3c.train [options]` (or ./mpirun.sh [options])."""
+"""Entry point: `mpirun -n N python -m mpi4py -m a3c.train [options]` (or ./mpirun.sh [options]).
+
+Exit codes: 0 the budget is trained; 2 bad input (one line, nothing started or overwritten); 3 a worker's
+env kept failing; 4 the final checkpoint could not be written; 128 + N stopped by signal N, after last.pt.
+"""
 
 from __future__ import annotations
 
@@ -7,68 +11,124 @@ import os
 import sys
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# SDL would otherwise install its own SIGINT/SIGTERM handlers over ours when pygame starts a display.
+os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
 
-from a3c import exit_with
-from a3c.config import ConfigError, build_parser, check_run_dir, parse_args, write_config
+from a3c import config, exit_with
+from a3c.config import ConfigError
+from a3c.shutdown import EXIT_BAD_INPUT, EXIT_CHECKPOINT_FAILED, EXIT_WORKER_FAILED, StopRequest
 
 
 def fail(message: str) -> int:
     print(f"a3c.train: error: {message}", file=sys.stderr, flush=True)
-    return 2
+    return EXIT_BAD_INPUT
+
+
+def prepare(argv: list[str], world_size: int):
+    """Rank 0's checks before any worker starts: (config, checkpoint state or None, changes on resume)."""
+    cfg = config.parse_args(argv)
+    if not cfg.resume:
+        run_dir = cfg.resolved_run_dir()
+        config.check_run_dir(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cfg.run_dir = str(run_dir)
+        config.write_config(cfg, run_dir, world_size)
+        return cfg, None, {}
+    from pathlib import Path
+
+    import envs
+    from a3c.checkpoint import CheckpointError, load_model
+
+    cfg, changes = config.resumed_config(Path(cfg.resume), config.given_options(argv))
+    path = Path(cfg.resume) / "checkpoints" / "last.pt"
+    try:
+        saved, _, state = load_model(path)  # also proves the weights fit the network they claim
+    except CheckpointError as e:
+        raise ConfigError(f"--resume: {e}") from None
+    for name in config.NETWORK_OPTIONS:
+        if getattr(saved, name) != getattr(cfg, name):
+            raise ConfigError(
+                f"--resume: {path} holds a network with {config.flag(name)} {getattr(saved, name)}, "
+                f"the run's config.json says {getattr(cfg, name)}"
+            )
+    obs_shape, n_actions = envs.spaces(cfg)
+    if tuple(state["obs_shape"]) != tuple(obs_shape) or int(state["n_actions"]) != n_actions:
+        raise ConfigError(
+            f"--resume: {path} is for observations {tuple(state['obs_shape'])} and {state['n_actions']} actions, "
+            f"this run's config gives {tuple(obs_shape)} and {n_actions}"
+        )
+    config.write_config(cfg, Path(cfg.run_dir), world_size, start_step=int(state["global_step"]), changes=changes)
+    return cfg, state, changes
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if "-h" in argv or "--help" in argv:
-        build_parser().print_help()
+        config.build_parser().print_help()
         return 0
     from mpi4py import MPI
 
     world = MPI.COMM_WORLD
+    stop = StopRequest()  # before anything slow, so an early Ctrl-C is an orderly stop too
     quiet = world.rank != 0
-    try:
-        cfg = parse_args(argv)
-    except (ConfigError, SystemExit) as e:
-        # Every rank parses the same argv, so every rank refuses it; only rank 0 says so.
-        return 2 if quiet else (fail(str(e)) if isinstance(e, ConfigError) else int(e.code or 2))
     if world.size < 2:
         return fail("needs at least 2 MPI ranks (rank 0 applies gradients, the rest are workers); use ./mpirun.sh")
 
-    error = None
+    error = cfg = state = None
+    changes: dict = {}
     if world.rank == 0:
-        run_dir = cfg.resolved_run_dir()
         try:
-            check_run_dir(run_dir)
-            run_dir.mkdir(parents=True, exist_ok=True)
-            cfg.run_dir = str(run_dir)
-            write_config(cfg, run_dir, world.size)
+            cfg, state, changes = prepare(argv, world.size)
         except (ConfigError, OSError) as e:
             error = str(e)
-    # A refusal on rank 0 must stop the workers too, before any of them starts an env.
-    error = world.bcast(error, root=0)
+        except SystemExit as e:  # argparse has printed its own one-line message
+            error = f"exit {e.code}"
+    # A refusal on rank 0 must stop the workers too, before any of them starts an env. The config itself is
+    # small and goes with it, so workers use exactly what rank 0 decided (the saved one, on --resume).
+    error, data, start_step = world.bcast(
+        (error, cfg.to_dict() if cfg else None, int(state["global_step"]) if state else 0), root=0
+    )
     if error:
-        return 2 if quiet else fail(error)
+        if quiet or error.startswith("exit "):
+            return EXIT_BAD_INPUT
+        return fail(error)
+    cfg = config.Config.from_dict(data)
 
     import torch
 
     torch.set_num_threads(1)
-    if world.rank == 0:
-        from a3c.master import Master
-
-        print(f"a3c: {world.size - 1} workers, run dir {cfg.run_dir}", flush=True)
-        summary = Master(cfg, world, run_dir).run()
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        print(
-            f"done: {summary['global_step']:,} frames in {summary['wall_seconds']:.0f} s "
-            f"({summary['fps']:.0f} fps), {summary['updates']:,} updates, "
-            f"rank 0 CPU {100 * summary['master_cpu_share']:.1f}%, "
-            f"last.pt in {run_dir / 'checkpoints'}",
-            flush=True,
-        )
-    else:
+    if world.rank != 0:
         from a3c.worker import run_worker
 
-        run_worker(cfg, world)
+        return run_worker(cfg, world, stop, start_step)
+
+    from pathlib import Path
+
+    from a3c.master import Master
+
+    run_dir = Path(cfg.run_dir)
+    master = Master(cfg, world, run_dir, stop, resume=state)
+    if state is not None:
+        said = ", ".join(f"{k} {v['was']} -> {v['now']}" for k, v in changes.items()) or "no option changed"
+        print(f"a3c: resuming {run_dir} at frame {start_step:,} ({said})", flush=True)
+        master.monitor.note("resume", f"resumed at frame {start_step}: {said}", start_step)
+    print(f"a3c: {world.size - 1} workers, run dir {run_dir}", flush=True)
+    summary = master.run()
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(
+        f"done: {summary['global_step']:,} frames in {summary['wall_seconds']:.0f} s "
+        f"({summary['fps']:.0f} fps), {summary['updates']:,} updates, "
+        f"rank 0 CPU {100 * summary['master_cpu_share']:.1f}%, "
+        f"last.pt in {run_dir / 'checkpoints'}",
+        flush=True,
+    )
+    if summary["worker_failed"]:
+        return EXIT_WORKER_FAILED
+    if not summary["final_checkpoint_written"]:
+        print("a3c: the final last.pt could not be written; the previous one is intact", flush=True)
+        return EXIT_CHECKPOINT_FAILED
+    if stop.requested():
+        return stop.exit_code()
     return 0
 
 

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import time
+import traceback
+
 import numpy as np
 import torch
 from mpi4py import MPI
@@ -10,6 +15,7 @@ import envs
 from a3c import comm
 from a3c.config import Config, worker_seed
 from a3c.model import build_model, flatten_parameters, num_parameters
+from a3c.shutdown import StopRequest
 
 
 def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
@@ -43,13 +49,13 @@ def a3c_loss(logits, values, actions, returns, value_coef: float, entropy_coef: 
 class Rollout:
     """One worker's env, model and message buffers."""
 
-    def __init__(self, cfg: Config, rank: int):
+    def __init__(self, cfg: Config, rank: int, start_step: int = 0):
         self.cfg = cfg
-        seed = worker_seed(cfg.seed, rank)
-        torch.manual_seed(seed)
+        self.seed = worker_seed(cfg.seed, rank, start_step)
+        torch.manual_seed(self.seed)
         self.env = envs.make_env_from_config(cfg)()
-        self.obs, _ = self.env.reset(seed=seed)
-        self.env.action_space.seed(seed)
+        self.obs, _ = self.env.reset(seed=self.seed)
+        self.env.action_space.seed(self.seed)
         self.model = build_model(cfg, self.obs.shape, self.env.action_space.n)
         n = num_parameters(self.model)
         self.grad_msg = comm.GradientMessage(n)
@@ -57,6 +63,16 @@ class Rollout:
         # The model reads its weights straight from the receive buffer and writes its gradient straight into
         # the send buffer.
         flatten_parameters(self.model, self.params_msg.payload, self.grad_msg.payload)
+        self.episode_steps = 0
+        self.restarts = 0
+
+    def restart_env(self) -> None:
+        """A fresh env after one raised: the partial episode is dropped, the seed sequence moves on."""
+        with contextlib.suppress(Exception):  # a broken env may fail to close too; it is discarded either way
+            self.env.close()
+        self.restarts += 1
+        self.env = envs.make_env_from_config(self.cfg)()
+        self.obs, _ = self.env.reset(seed=self.seed + 1_000_003 * self.restarts)
         self.episode_steps = 0
 
     def collect(self):
@@ -106,18 +122,67 @@ class Rollout:
         return float(policy_loss), float(value_loss), float(entropy), float(grad_norm)
 
 
-def run_worker(cfg: Config, world: MPI.Comm) -> None:
+# Consecutive env failures a worker rides out by rebuilding its env before it gives up.
+MAX_ENV_FAILURES = 3
+# After a stop signal, how long a worker waits for rank 0's word before it leaves on its own.
+STOP_GRACE = 10.0
+
+
+def injected_faults(rank: int) -> dict[str, int]:
+    """Test hook: A3C_FAULT="nan_gradient:1:3,env_error:2:5" makes rank 1 send a NaN gradient as its 3rd and
+    rank 2's env raise in its 5th rollout; env_error:R:0 makes every rollout of rank R raise."""
+    faults = {}
+    for item in filter(None, os.environ.get("A3C_FAULT", "").split(",")):
+        kind, r, n = item.split(":")
+        if int(r) == rank:
+            faults[kind] = int(n)
+    return faults
+
+
+def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_step: int = 0) -> int:
+    """Roll out and send gradients until rank 0 says stop; returns the process exit code."""
     torch.set_num_threads(1)
-    worker = Rollout(cfg, world.rank)
-    poll = cfg.poll_interval
-    comm.wait(world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS), poll)
+    worker = Rollout(cfg, world.rank, start_step)
+    faults = injected_faults(world.rank)
+    poll, rollouts, failures, reported = cfg.poll_interval, 0, 0, 0
+    stopped_at = []
+
+    def give_up() -> bool:
+        """Rank 0 normally answers within a rollout; after a stop signal a silent rank 0 is not waited for."""
+        if stop.requested() and not stopped_at:
+            stopped_at.append(time.monotonic())
+        return bool(stopped_at) and time.monotonic() - stopped_at[0] > STOP_GRACE
+
+    if not comm.wait(world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS), poll, give_up=give_up):
+        return stop.exit_code()
     while worker.params_msg.ints[comm.P_COMMAND] != comm.CMD_STOP:
         version = int(worker.params_msg.ints[comm.P_VERSION])
-        obs, actions, rewards, terminated, frames, episodes = worker.collect()
-        stats = worker.gradient(obs, actions, rewards, terminated)
-        worker.grad_msg.write_header(version, len(actions), frames, *stats, episodes=episodes)
+        rollouts += 1
+        try:
+            if faults.get("env_error") in (0, rollouts):
+                raise RuntimeError(f"injected env failure (A3C_FAULT) in rollout {rollouts}")
+            obs, actions, rewards, terminated, frames, episodes = worker.collect()
+            stats = worker.gradient(obs, actions, rewards, terminated)
+            failures = 0
+        except Exception:  # noqa: BLE001 - any env error; the traceback is printed, the env rebuilt
+            failures += 1
+            print(f"rank {world.rank}: env failed ({failures} in a row):\n{traceback.format_exc()}", flush=True)
+            if failures >= MAX_ENV_FAILURES:
+                worker.grad_msg.ints[comm.G_STATUS] = comm.STATUS_FAILED
+                worker.grad_msg.ints[comm.G_ENV_RESTARTS] = failures
+            else:
+                worker.restart_env()
+                continue
+        if failures < MAX_ENV_FAILURES:
+            restarts, reported = worker.restarts - reported, worker.restarts
+            worker.grad_msg.write_header(version, len(actions), frames, *stats, episodes, env_restarts=restarts)
+            if faults.get("nan_gradient") == rollouts:
+                worker.grad_msg.payload[::7] = np.nan
         # Post the receive first so rank 0's reply never waits for us.
         recv = world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS)
-        comm.wait(world.Isend(worker.grad_msg.buf, dest=0, tag=comm.TAG_GRAD), poll)
-        comm.wait(recv, poll)
+        if not comm.wait(world.Isend(worker.grad_msg.buf, dest=0, tag=comm.TAG_GRAD), poll, give_up=give_up):
+            return stop.exit_code()
+        if not comm.wait(recv, poll, give_up=give_up):
+            return stop.exit_code()
     worker.env.close()
+    return 0

@@ -8,7 +8,16 @@ import sys
 import pytest
 from conftest import ROOT
 
-from a3c.config import Config, ConfigError, build_parser, field_docs, parse_args, write_config
+from a3c.config import (
+    Config,
+    ConfigError,
+    build_parser,
+    field_docs,
+    given_options,
+    parse_args,
+    resumed_config,
+    write_config,
+)
 
 
 def test_every_field_has_a_docstring_and_a_flag():
@@ -80,3 +89,35 @@ def test_existing_run_dir_is_refused(tmp_path):
     write_config(Config(), tmp_path, world_size=2)
     result = run(sys.executable, "-m", "a3c.config", "--run-dir", str(tmp_path))
     assert result.returncode == 2 and "already holds a run" in result.stderr
+
+
+def test_given_options_are_only_those_on_the_command_line():
+    assert given_options(["--lr", "3e-4", "--resume", "runs/x"]) == {"lr": 3e-4, "resume": "runs/x"}
+    assert given_options([]) == {}
+
+
+def test_resume_keeps_the_saved_config_and_records_what_changed(tmp_path):
+    write_config(Config(lr=5e-4, total_steps=1000, hidden_size=64), tmp_path, world_size=3)
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "last.pt").write_bytes(b"")
+    cfg, changes = resumed_config(tmp_path, {"total_steps": 5000, "lr": 5e-4, "resume": str(tmp_path)})
+    assert cfg.lr == 5e-4 and cfg.hidden_size == 64 and cfg.total_steps == 5000
+    assert cfg.resume == cfg.run_dir == str(tmp_path)
+    assert changes == {"total_steps": {"was": 1000, "now": 5000}}  # lr was given but did not change
+    with pytest.raises(ConfigError, match="--frame-stack cannot change on --resume"):
+        resumed_config(tmp_path, {"frame_stack": 2})
+    write_config(cfg, tmp_path, world_size=3, start_step=700, changes=changes)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["config"]["total_steps"] == 5000 and saved["resumes"][0]["global_step"] == 700
+    assert saved["resumes"][0]["seeds"] == {"1": 10_001 + 700, "2": 20_001 + 700}
+
+
+def test_one_rank_is_a_clear_refusal(mpirun):
+    result = mpirun(1, "-m", "a3c.train", "--total-steps", "100", timeout=120)
+    assert result.returncode == 2 and "needs at least 2 MPI ranks" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_launcher_refuses_a_bad_restart_count():
+    result = run("bash", "mpirun.sh", "--max-restarts", "many")
+    assert result.returncode == 2 and "--max-restarts must be a whole number" in result.stderr

@@ -92,14 +92,15 @@ def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None, gi
     return True
 
 
-def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: MPI.Status) -> int | None:
-    """Index of a completed request, or None after `timeout` seconds or when all requests are null."""
+def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: MPI.Status, give_up=None) -> int | None:
+    """Index of a completed request, or None after `timeout` seconds, when all requests are null, or as soon
+    as give_up() is true."""
     deadline = time.monotonic() + timeout
     while True:
         index, done = MPI.Request.Testany(requests, status)
         if done:
             return None if index == MPI.UNDEFINED else index
-        if time.monotonic() >= deadline:
+        if time.monotonic() >= deadline or (give_up is not None and give_up()):
             return None
         time.sleep(poll)
 

@@ -87,9 +87,9 @@ class Config:
     """units in the dense layer after the convolutions"""
 
     # Health
-    collapse_drop: float = 0.0
-    """reward-collapse guard: when the moving-average return falls this far below its best, rank 0 reloads
-    best.pt's weights and optimizer state; 0 turns the guard off"""
+    collapse_drop: float = 300.0
+    """reward-collapse guard: when the moving-average return of a full window falls this far below its best,
+    rank 0 reloads best.pt's weights and optimizer state; 0 turns the guard off"""
     max_rollbacks: int = 3
     """rollbacks to the same best.pt before the guard gives up on it until a new best"""
 
@@ -246,13 +246,14 @@ def check_run_dir(run_dir: Path) -> None:
         raise ConfigError(f"--run-dir {run_dir} exists and is not a folder")
 
 
-def write_config(cfg: Config, run_dir: Path, world_size: int, start_step: int = 0, changes: dict | None = None):
+def write_config(cfg: Config, run_dir: Path, world_size: int, resumed_at: int | None = None, changes=None):
     """config.json: the config in force, the seeds, and on a resume a record of where and what changed."""
     path = run_dir / "config.json"
-    resumes = json.loads(path.read_text()).get("resumes", []) if start_step and path.exists() else []
-    seeds = {r: worker_seed(cfg.seed, r, start_step) for r in range(1, world_size)}
-    if start_step:
-        resumes.append({"global_step": start_step, "changes": changes or {}, "world_size": world_size, "seeds": seeds})
+    resumes = []
+    if resumed_at is not None:
+        resumes = json.loads(path.read_text()).get("resumes", []) if path.exists() else []
+        seeds = {r: worker_seed(cfg.seed, r, resumed_at) for r in range(1, world_size)}
+        resumes.append({"global_step": resumed_at, "changes": changes or {}, "world_size": world_size, "seeds": seeds})
     data = {
         "config": cfg.to_dict(),
         "world_size": world_size,

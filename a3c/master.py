@@ -68,7 +68,7 @@ class Master:
         self.stop_saved = self.failed = False
         self.stop_deadline = 0.0
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self.monitor = Monitor(cfg, run_dir, start_step=self.start_step, returns=returns)
+        self.monitor = Monitor(cfg, run_dir, self.start_step, returns, resumed=resume is not None)
 
     def restore(self, state: dict) -> list[float]:
         """Continue from a checkpoint: weights, optimizer, counters and the lr schedule's position (global_step).
@@ -300,7 +300,9 @@ class Master:
                     if r != MPI.REQUEST_NULL:
                         r.Cancel()
                 break
-            i = comm.wait_any(receiving, poll, timeout=0.5, status=status)
+            # a stop signal cuts the wait short: under mpirun's SIGTERM, last.pt has a quarter second
+            give_up = None if self.stopping else self.stop.requested
+            i = comm.wait_any(receiving, poll, timeout=0.5, status=status, give_up=give_up)
             if i is not None:
                 t0 = time.perf_counter()
                 receiving[i] = self.listen(i) if self.handle(i, status) else MPI.REQUEST_NULL

@@ -25,11 +25,12 @@ def hms(seconds: float) -> str:
 class Monitor:
     """Aggregates per-update statistics between log points, so the apply loop only appends to lists."""
 
-    def __init__(self, cfg: Config, run_dir: Path, start_step: int = 0, returns=()):
-        """start_step > 0 continues a run's curves: points the interrupted run wrote past its checkpoint are
-        purged (tensorboard's purge_step), so no step appears twice or goes back."""
+    def __init__(self, cfg: Config, run_dir: Path, start_step: int = 0, returns=(), resumed: bool = False):
+        """A resumed run continues its curves: points the interrupted run wrote past its checkpoint are purged
+        (tensorboard's purge_step), so no step appears twice or goes back."""
         self.cfg = cfg
-        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=start_step or None)
+        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=start_step if resumed else None)
+        # hparams are written at step 0: after a resume past it, tensorboard would read them as a restart
         if not start_step:
             self.writer.add_text("hyperparameters", hparams_markdown(cfg))
             # Written into this run's own event file, not a sub-run, so the HParams tab links to these curves.

@@ -57,7 +57,7 @@ def prepare(argv: list[str], world_size: int):
             f"--resume: {path} is for observations {tuple(state['obs_shape'])} and {state['n_actions']} actions, "
             f"this run's config gives {tuple(obs_shape)} and {n_actions}"
         )
-    config.write_config(cfg, Path(cfg.run_dir), world_size, start_step=int(state["global_step"]), changes=changes)
+    config.write_config(cfg, Path(cfg.run_dir), world_size, resumed_at=int(state["global_step"]), changes=changes)
     return cfg, state, changes
 
 

@@ -106,7 +106,7 @@ def test_resume_keeps_the_saved_config_and_records_what_changed(tmp_path):
     assert changes == {"total_steps": {"was": 1000, "now": 5000}}  # lr was given but did not change
     with pytest.raises(ConfigError, match="--frame-stack cannot change on --resume"):
         resumed_config(tmp_path, {"frame_stack": 2})
-    write_config(cfg, tmp_path, world_size=3, start_step=700, changes=changes)
+    write_config(cfg, tmp_path, world_size=3, resumed_at=700, changes=changes)
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["config"]["total_steps"] == 5000 and saved["resumes"][0]["global_step"] == 700
     assert saved["resumes"][0]["seeds"] == {"1": 10_001 + 700, "2": 20_001 + 700}

@@ -1,6 +1,7 @@
 """Learning-curve and score PNGs from a run's tensorboard events (needs the `plot` extra: matplotlib).
 
 python -m a3c.plot RUN_DIR [--out curve.png] [--eval eval.json --hist scores.png]
+python -m a3c.plot RUN_DIR --dips 200        # every collapse of the moving average deeper than 200
 """
 
 from __future__ import annotations
@@ -34,6 +35,29 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     c = np.cumsum(np.insert(x, 0, 0.0))
     n = np.minimum(np.arange(1, len(x) + 1), window)
     return (c[1:] - c[np.arange(1, len(x) + 1) - n]) / n
+
+
+def dips(
+    frames: np.ndarray, returns: np.ndarray, window: int, depth: float
+) -> list[tuple[int, int, int | None, float]]:
+    """Each time the moving average fell more than `depth` below its running best (a full window only):
+    (frame it fell past depth, frame of the bottom, frame it came back within depth/4 of that best or None,
+    how deep it went)."""
+    smooth = moving_average(returns, window)[window - 1 :]
+    steps = frames[window - 1 :]
+    drop = np.maximum.accumulate(smooth) - smooth
+    found, i = [], 0
+    while i < len(drop):
+        if drop[i] <= depth:
+            i += 1
+            continue
+        j = i
+        while j < len(drop) and drop[j] > depth / 4:
+            j += 1
+        bottom = i + int(np.argmax(drop[i:j]))
+        found.append((int(steps[i]), int(steps[bottom]), int(steps[j]) if j < len(drop) else None, float(drop[bottom])))
+        i = j
+    return found
 
 
 def plot_curve(run_dir: Path, out: Path, window: int = 100) -> None:
@@ -81,8 +105,18 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     p.add_argument("--eval", type=Path, default=None, help="an a3c.evaluate JSON to histogram")
     p.add_argument("--hist", type=Path, default=None, help="score histogram PNG (default next to --eval)")
+    p.add_argument(
+        "--dips", type=float, default=None, metavar="DEPTH",
+        help="instead of plotting, list every fall of the moving average more than DEPTH below its best",
+    )  # fmt: skip
     args = p.parse_args(argv)
     try:
+        if args.dips is not None:
+            frames, _, returns = episode_curve(args.run_dir)
+            print(f"{'fell past':>12} {'bottom':>12} {'back at':>12} {'depth':>7}")
+            for fell, bottom, back, deep in dips(frames, returns, args.window, args.dips):
+                print(f"{fell:>12,} {bottom:>12,} {back if back is None else f'{back:,}':>12} {deep:7.1f}")
+            return 0
         plot_curve(args.run_dir, args.out or args.run_dir / "curve.png", args.window)
         if args.eval:
             plot_scores(args.eval, args.hist or args.eval.with_suffix(".png"))

@@ -11,7 +11,7 @@ A3C_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 # a3c_python EXTRA: print a python that can import a3c (and EXTRA's dependencies), bootstrapping .venv if needed.
 a3c_python() {
     local extra="${1:-}" venv="$A3C_ROOT/.venv" probe="import a3c, envs, mpi4py, torch, gymnasium"
-    [ "$extra" = test ] && probe="$probe, pytest"
+    [ "$extra" = test ] && probe="$probe, pytest, stable_baselines3, matplotlib"
     if [ -n "${VIRTUAL_ENV:-}${CONDA_PREFIX:-}" ] && [ "${VIRTUAL_ENV:-}" != "$venv" ] \
         && python -c "$probe" >/dev/null 2>&1; then
         command -v python

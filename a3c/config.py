@@ -28,7 +28,7 @@ class ConfigError(ValueError):
 @dataclass
 class Config:
     # Budget and output
-    total_steps: int = 5_000_000
+    total_steps: int = 6_000_000
     """env frames (not agent steps) to train for, summed over all workers"""
     run_dir: str = ""
     """where config.json, tensorboard events and checkpoints go; empty means runs/<env-id>__<time>"""

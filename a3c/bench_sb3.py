@@ -5,7 +5,7 @@
 
 One method after the other, never both at once, so each has every core:
 
-- A3C: `./mpirun.sh` (cores + 1 ranks, the default config) in its own run folder, stopped with SIGINT when the
+- A3C: `./mpirun.sh` (cores + 1 ranks, the default config) in its own run folder, stopped with SIGTERM when the
   budget is up (the orderly stop, which writes last.pt);
 - SB3 A2C with its default hyperparameters: a SubprocVecEnv of one env per core, each env exactly what an A3C
   worker steps (FastCarRacing, the 4 discrete actions, repeat 4, grayscale, 4 frames stacked, the training
@@ -44,9 +44,10 @@ def run_a3c(out: Path, seconds: float, cores: int) -> dict:
         job = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         while time.monotonic() - start < seconds and job.poll() is None:
             time.sleep(0.5)
-        job.send_signal(signal.SIGINT)
+        # TERM, not INT: a job started in the background inherits an ignored SIGINT
+        job.send_signal(signal.SIGTERM)
         rc = job.wait(timeout=120)
-    if rc not in (0, 130):
+    if rc not in (0, 143):
         raise RuntimeError(f"A3C run failed with exit code {rc}; see {out / 'a3c.log'}")
     result = json.loads((run_dir / "summary.json").read_text())
     return {

@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from a3c.evaluate import DEFAULT_SEED, make_eval_env, summarize
+from a3c.evaluate import DEFAULT_SEED, actor, make_eval_env, run_episode, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -107,38 +107,23 @@ def training_env(cfg, seed: int):
     return thunk
 
 
-def score(policy, episodes: int, seed: int) -> dict:
-    """Greedy returns over the test seeds; policy(obs) -> action index."""
+def score(act, episodes: int, seed: int) -> dict:
+    """Greedy returns over the test seeds, the way a3c.evaluate plays them; act(obs) -> action index."""
     from a3c.config import Config
 
     env = make_eval_env(Config(), fast=True)
-    returns, lengths = [], []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        while True:
-            obs, _, terminated, truncated, info = env.step(int(policy(obs)))
-            if terminated or truncated:
-                returns.append(float(info["episode"]["r"]))
-                lengths.append(int(info["episode"]["l"]))
-                break
+    results = [run_episode(env, act, seed + i) for i in range(episodes)]
     env.close()
+    returns, lengths = zip(*results)
     return summarize(returns, lengths, seed, Path("-"), "greedy", env.unwrapped.spec.id)
 
 
 def a3c_policy(path: Path):
-    import torch
-
     from a3c.checkpoint import load_model
 
     _, model, _ = load_model(path)
     model.eval()
-
-    def act(obs):
-        with torch.no_grad():
-            action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=True)
-        return action
-
-    return act
+    return actor(model, "greedy")
 
 
 def sb3_policy(path: Path):

@@ -64,7 +64,24 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False):
     )()
 
 
-def run_episode(env, model, seed: int, policy: str) -> tuple[float, int]:
+def actor(model, policy: str, env=None):
+    """obs -> action index: the network's argmax ("greedy") or a sample ("sample"), or uniform ("random", which
+    needs the env for its action space)."""
+    import torch
+
+    if policy == "random":
+        return lambda obs: env.action_space.sample()
+
+    def act(obs):
+        with torch.no_grad():
+            action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=policy == "greedy")
+        return action
+
+    return act
+
+
+def run_episode(env, act, seed: int) -> tuple[float, int]:
+    """(raw return, frames) of one episode played by act(obs) -> action."""
     import torch
 
     # Everything random is seeded per episode, so the scores do not depend on how many ranks share the work.
@@ -72,12 +89,7 @@ def run_episode(env, model, seed: int, policy: str) -> tuple[float, int]:
     env.action_space.seed(seed)
     torch.manual_seed(seed)
     while True:
-        if policy == "random":
-            action = env.action_space.sample()
-        else:
-            with torch.no_grad():
-                action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=policy == "greedy")
-        obs, _, terminated, truncated, info = env.step(int(action))
+        obs, _, terminated, truncated, info = env.step(int(act(obs)))
         if terminated or truncated:
             return float(info["episode"]["r"]), int(info["episode"]["l"])
 
@@ -140,8 +152,9 @@ def main(argv=None) -> int:
             flush=True,
         )
 
+    act = actor(model, policy, env)
     for index in mine:
-        ret, length = run_episode(env, model, args.seed + index, policy)
+        ret, length = run_episode(env, act, args.seed + index)
         if world.rank == 0:
             progress(index, ret, length)
             while world.iprobe(source=MPI.ANY_SOURCE, tag=TAG_RESULT):

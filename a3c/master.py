@@ -78,8 +78,9 @@ class Master:
         """
         self.model.load_state_dict(state["model"])  # copies into the tensors that view self.params
         self.optimizer.load_state_dict(state["optimizer"])
-        for name in ("global_step", "updates", "episodes", "rejected", "env_restarts", "rollbacks"):
+        for name in ("global_step", "updates", "episodes", "env_restarts", "rollbacks"):
             setattr(self, name, int(state.get(name, 0)))
+        self.rejected = int(state.get("rejected_gradients", 0))
         self.rollbacks_to_best = int(state.get("rollbacks_to_best", 0))
         self.best_return = float(state.get("best_return", -float("inf")))
         self.trained_seconds = float(state.get("trained_seconds", 0.0))
@@ -185,7 +186,7 @@ class Master:
             "best_return": self.best_return,
             "moving_average_return": self.monitor.mean_return(),
             "returns": list(self.monitor.returns),
-            "rejected": self.rejected,
+            "rejected_gradients": self.rejected,
             "env_restarts": self.env_restarts,
             "rollbacks": self.rollbacks,
             "rollbacks_to_best": self.rollbacks_to_best,

@@ -163,17 +163,16 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_step: int 
                 raise RuntimeError(f"injected env failure (A3C_FAULT) in rollout {rollouts}")
             obs, actions, rewards, terminated, frames, episodes = worker.collect()
             stats = worker.gradient(obs, actions, rewards, terminated)
-            failures = 0
         except Exception:  # noqa: BLE001 - any env error; the traceback is printed, the env rebuilt
             failures += 1
             print(f"rank {world.rank}: env failed ({failures} in a row):\n{traceback.format_exc()}", flush=True)
-            if failures >= MAX_ENV_FAILURES:
-                worker.grad_msg.ints[comm.G_STATUS] = comm.STATUS_FAILED
-                worker.grad_msg.ints[comm.G_ENV_RESTARTS] = failures
-            else:
+            if failures < MAX_ENV_FAILURES:
                 worker.restart_env()
                 continue
-        if failures < MAX_ENV_FAILURES:
+            # no gradient: rank 0 is told the env is broken, and answers with stop
+            worker.grad_msg.ints[[comm.G_STATUS, comm.G_ENV_RESTARTS]] = comm.STATUS_FAILED, failures
+        else:
+            failures = 0
             restarts, reported = worker.restarts - reported, worker.restarts
             worker.grad_msg.write_header(version, len(actions), frames, *stats, episodes, env_restarts=restarts)
             if faults.get("nan_gradient") == rollouts:

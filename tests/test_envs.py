@@ -72,15 +72,16 @@ def test_evaluation_env_is_stock_carracing_with_no_reward_wrappers():
 def test_fast_and_stock_evaluation_give_the_same_returns():
     import torch
 
-    from a3c.evaluate import run_episode
+    from a3c.evaluate import actor, run_episode
     from a3c.model import ActorCritic
 
     torch.manual_seed(0)
     model = ActorCritic((4, 96, 96), 4)
     cfg = Config(action_repeat=4)
     for policy, seed in (("greedy", 1_000_000), ("sample", 1_000_001)):
-        stock = run_episode(make_eval_env(cfg), model, seed, policy)
-        fast = run_episode(make_eval_env(cfg, fast=True), model, seed, policy)
+        stock_env, fast_env = make_eval_env(cfg), make_eval_env(cfg, fast=True)
+        stock = run_episode(stock_env, actor(model, policy, stock_env), seed)
+        fast = run_episode(fast_env, actor(model, policy, fast_env), seed)
         assert stock == fast, (policy, stock, fast)
 
 

@@ -5,14 +5,15 @@
 
 One method after the other, never both at once, so each has every core:
 
-- A3C: `./mpirun.sh` (cores + 1 ranks, the default config) in its own run folder, stopped with SIGTERM when the
-  budget is up (the orderly stop, which writes last.pt);
+- A3C: `./mpirun.sh` (cores + 1 ranks, the default config, so its 6 M-frame budget and linear lr decay) in its
+  own run folder; if the clock runs out first it is stopped with SIGTERM (the orderly stop, which writes last.pt);
 - SB3 A2C with its default hyperparameters: a SubprocVecEnv of one env per core, each env exactly what an A3C
   worker steps (FastCarRacing, the 4 discrete actions, repeat 4, grayscale, 4 frames stacked, the training
   reward ×0.1), stopped by a callback when the budget is up.
 
-Both learning rates are constant (`--lr-schedule constant` for A3C: its default linear schedule needs a frame
-budget, and this is a time budget). The budget counts from launch, so start-up is charged to each. Then both
+Each method runs its own defaults: SB3's lr is constant, A3C's decays linearly to zero at its frame budget; an
+A3C that finishes its frames before the clock gets no extra time. The budget counts from launch, so start-up is
+charged to each. Then both
 are scored the same way: greedy, the raw reward, seeds 1,000,000 + i, on FastCarRacing, which returns what
 the stock CarRacing-v3 returns (tests/test_envs.py). Frames are env frames.
 """
@@ -36,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def run_a3c(out: Path, seconds: float, cores: int) -> dict:
     run_dir = out / "a3c"
     cmd = [str(ROOT / "mpirun.sh"), "-n", str(cores + 1), "--run-dir", str(run_dir)]
-    cmd += ["--total-steps", str(10**12), "--lr-schedule", "constant", "--log-interval", "30"]
+    cmd += ["--log-interval", "30"]
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
     env.setdefault("VIRTUAL_ENV", str(Path(sys.executable).parents[1]))
     with open(out / "a3c.log", "w") as log:
@@ -44,8 +45,9 @@ def run_a3c(out: Path, seconds: float, cores: int) -> dict:
         job = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         while time.monotonic() - start < seconds and job.poll() is None:
             time.sleep(0.5)
-        # TERM, not INT: a job started in the background inherits an ignored SIGINT
-        job.send_signal(signal.SIGTERM)
+        if job.poll() is None:
+            # TERM, not INT: a job started in the background inherits an ignored SIGINT
+            job.send_signal(signal.SIGTERM)
         rc = job.wait(timeout=120)
     if rc not in (0, 143):
         raise RuntimeError(f"A3C run failed with exit code {rc}; see {out / 'a3c.log'}")

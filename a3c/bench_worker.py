@@ -23,7 +23,7 @@ def measure(action_repeat: int, seconds: float) -> dict:
     torch.set_num_threads(1)
     worker = Rollout(Config(action_repeat=action_repeat), rank=1)
     env_step, frames, collect_time, grad_time = worker.env.step, 0, 0.0, 0.0
-    env_time = 0.0
+    env_time, rollouts = 0.0, 0
 
     def timed_step(action):
         nonlocal env_time
@@ -41,10 +41,12 @@ def measure(action_repeat: int, seconds: float) -> dict:
         worker.gradient(obs, actions, rewards, terminated)
         t2 = time.perf_counter()
         frames, collect_time, grad_time = frames + n, collect_time + t1 - t0, grad_time + t2 - t1
+        rollouts += 1
     total = collect_time + grad_time
     return {
         "action_repeat": action_repeat,
         "frames_per_s": frames / total,
+        "gradients_per_s": rollouts / total,
         "env_share": env_time / total,
         "forward_share": (collect_time - env_time) / total,
         "gradient_share": grad_time / total,

@@ -86,6 +86,18 @@ class Config:
     hidden_size: int = 256
     """units in the dense layer after the convolutions"""
 
+    # Parallelism (rank 0)
+    mode: Literal["async", "sync"] = "async"
+    """async: A3C, rank 0 applies each gradient as it arrives; sync: A2C, rank 0 waits for one gradient from
+    every worker, applies their average once and sends everyone the same parameters (no policy lag, and
+    deterministic for a fixed seed)"""
+    max_lag: int = 0
+    """async: drop gradients computed on parameters more than this many updates old (their frames and
+    episodes still count); 0 keeps every gradient"""
+    lag_scaling: Literal["none", "inverse"] = "none"
+    """async: inverse divides a gradient's learning rate by its lag, as staleness-aware async SGD does (lag 0
+    and 1 keep the full step)"""
+
     # Health
     collapse_drop: float = 300.0
     """reward-collapse guard: when the moving-average return of a full window falls this far below its best,
@@ -117,6 +129,8 @@ class Config:
             raise ConfigError(f"--rmsprop-alpha must be in [0, 1), got {self.rmsprop_alpha}")
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
+        if self.max_lag < 0:
+            raise ConfigError(f"--max-lag must be >= 0 (0 keeps every gradient), got {self.max_lag}")
         if self.max_rollbacks < 0:
             raise ConfigError(f"--max-rollbacks must be >= 0, got {self.max_rollbacks}")
         if self.resume and self.run_dir and Path(self.run_dir).resolve() != Path(self.resume).resolve():

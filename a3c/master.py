@@ -2,7 +2,12 @@
 
 Applying gradients one at a time, in arrival order, in this single loop is the lock of A3C: no two updates
 ever interleave. Each applied gradient bumps the parameter version, and the worker that sent it gets the new
-parameters back at once.
+parameters back at once. With --mode sync the same loop waits for one gradient from every worker and applies
+their average as one update (A2C).
+
+The optimizer sees one flat tensor that is the parameter buffer itself, and its gradient is a view of the
+receive buffer the worker's message landed in: an update is a handful of vector operations over one array,
+with no per-parameter loop and no copy of the gradient.
 """
 
 from __future__ import annotations
@@ -35,6 +40,25 @@ def make_optimizer(cfg: Config, params) -> torch.optim.Optimizer:
     return optimizer
 
 
+def flat_optimizer_state(saved: dict) -> dict:
+    """An optimizer state_dict over the one flat parameter tensor.
+
+    Checkpoints written before the optimizer went flat hold one state per parameter tensor, in the model's
+    parameter order, which is also the flat buffer's order: concatenating them gives the same state.
+    """
+    group = saved["param_groups"][0]
+    if len(saved["param_groups"]) != 1 or len(group["params"]) <= 1:
+        return saved
+    per_tensor = [saved["state"][i] for i in group["params"] if i in saved["state"]]
+    state = {}
+    if per_tensor:
+        state[0] = {
+            key: value.clone() if value.dim() == 0 else torch.cat([s[key].reshape(-1) for s in per_tensor])
+            for key, value in per_tensor[0].items()
+        }
+    return {"state": state, "param_groups": [{**group, "params": [0]}]}
+
+
 def learning_rate(cfg: Config, global_step: int) -> float:
     if cfg.lr_schedule == "constant":
         return cfg.lr
@@ -51,19 +75,24 @@ class Master:
         n = num_parameters(self.model)
         self.params, self.grads = np.empty(n, np.float32), np.zeros(n, np.float32)
         flatten_parameters(self.model, self.params, self.grads)
-        self.optimizer = make_optimizer(cfg, self.model.parameters())
+        self.flat = torch.from_numpy(self.params)
+        self.optimizer = make_optimizer(cfg, [self.flat])
         self.inbox = [comm.GradientMessage(n) for _ in self.workers]
+        self.inbox_grads = [torch.from_numpy(msg.payload) for msg in self.inbox]
+        self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average
         self.outbox = [comm.ParamsMessage(n) for _ in self.workers]
         self.sending = [MPI.REQUEST_NULL for _ in self.workers]
         self.global_step = self.updates = self.episodes = self.rejected = self.env_restarts = 0
         self.rollbacks = self.rollbacks_to_best = self.stale_dropped = self.save_failures = 0
+        self.lag_dropped = self.lag_scaled = 0
+        self.gradients = self.lag_sum = self.lag_max = 0  # this segment's gradients received, and their lags
         self.rollback_version = 0  # gradients computed on parameters older than a rollback are dropped
         self.best_return = -float("inf")
         self.trained_seconds = 0.0  # over every segment of a resumed run
         returns = []
         if resume is not None:
             returns = self.restore(resume)
-        self.start_step, self.start_updates = self.global_step, self.updates
+        self.start_step = self.global_step
         self.stopping = ""  # why the run is ending early, once it is
         self.stop_saved = self.failed = False
         self.stop_deadline = 0.0
@@ -77,8 +106,8 @@ class Master:
         workers reseed from (seed, rank, resume step), see config.worker_seed.
         """
         self.model.load_state_dict(state["model"])  # copies into the tensors that view self.params
-        self.optimizer.load_state_dict(state["optimizer"])
-        for name in ("global_step", "updates", "episodes", "env_restarts", "rollbacks"):
+        self.optimizer.load_state_dict(flat_optimizer_state(state["optimizer"]))
+        for name in ("global_step", "updates", "episodes", "env_restarts", "rollbacks", "lag_dropped", "lag_scaled"):
             setattr(self, name, int(state.get(name, 0)))
         self.rejected = int(state.get("rejected_gradients", 0))
         self.rollbacks_to_best = int(state.get("rollbacks_to_best", 0))
@@ -101,23 +130,54 @@ class Master:
     def listen(self, i: int) -> MPI.Request:
         return self.world.Irecv(self.inbox[i].buf, source=self.workers[i], tag=comm.TAG_GRAD)
 
-    def apply(self, msg: comm.GradientMessage) -> bool:
-        """Apply one gradient; a non-finite one is counted and dropped."""
-        grad = msg.payload
+    def finite(self, grad: np.ndarray) -> bool:
+        """A non-finite gradient is counted and never applied."""
         # Workers clip to max_grad_norm, so the squared norm cannot overflow unless something is non-finite.
-        if not np.isfinite(np.dot(grad, grad)):
-            self.rejected += 1
-            return False
-        self.grads[:] = grad
-        lr = learning_rate(self.cfg, self.global_step)
+        if np.isfinite(np.dot(grad, grad)):
+            return True
+        self.rejected += 1
+        return False
+
+    def step(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
+        self.flat.grad = grad
+        lr = learning_rate(self.cfg, self.global_step) * lr_scale
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         self.optimizer.step()
         self.updates += 1
-        return True
+
+    def apply(self, i: int, lag: int) -> None:
+        """Async mode: apply worker i's gradient unless it is stale, scaled by its lag if asked."""
+        cfg, msg = self.cfg, self.inbox[i]
+        if int(msg.ints[comm.G_VERSION]) < self.rollback_version:
+            self.stale_dropped += 1
+        elif cfg.max_lag and lag > cfg.max_lag:
+            self.lag_dropped += 1
+        elif self.finite(msg.payload):
+            scale = 1.0 / lag if cfg.lag_scaling == "inverse" and lag > 1 else 1.0
+            self.lag_scaled += int(scale < 1.0)
+            self.step(self.inbox_grads[i], scale)
+
+    def apply_round(self, ready: list[int]) -> None:
+        """Sync mode: one update from the mean of the ready workers' gradients, summed in rank order so that
+        the result does not depend on arrival order."""
+        total, used = self.mean_grad, 0
+        total.zero_()
+        for i in ready:
+            msg = self.inbox[i]
+            if int(msg.ints[comm.G_VERSION]) < self.rollback_version:
+                self.stale_dropped += 1
+            elif self.finite(msg.payload):
+                total.add_(self.inbox_grads[i])
+                used += 1
+        if used:
+            total.mul_(1.0 / used)
+            self.step(total)
 
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         ints, h = msg.ints, msg.header
+        self.gradients, self.lag_sum, self.lag_max = self.gradients + 1, self.lag_sum + lag, max(self.lag_max, lag)
+        self.last_frame_time = time.monotonic()
         self.global_step += int(ints[comm.G_FRAMES])
         self.env_restarts += int(ints[comm.G_ENV_RESTARTS])
         self.monitor.record_update(
@@ -134,7 +194,11 @@ class Master:
         if not window:
             return
         mean = self.monitor.mean_return()
-        if len(window) >= min(10, self.cfg.return_window) and mean > self.best_return:
+        # Early on a best needs 10 episodes, so short runs get a best.pt. After a rollback has emptied the
+        # window it needs a full one: a 10-episode mean is noisy enough (about ±60 for a good policy) that its
+        # peaks set a best the 100-episode window cannot match, and the guard would then fire on noise.
+        needed = self.cfg.return_window if self.rollbacks else min(10, self.cfg.return_window)
+        if len(window) >= needed and mean > self.best_return:
             self.best_return, self.rollbacks_to_best = mean, 0
             self.save("best.pt")
         elif self.collapsed(mean):
@@ -157,7 +221,7 @@ class Master:
         try:
             best = checkpoint.load(path)
             self.model.load_state_dict(best["model"])
-            self.optimizer.load_state_dict(best["optimizer"])
+            self.optimizer.load_state_dict(flat_optimizer_state(best["optimizer"]))
         except (checkpoint.CheckpointError, RuntimeError, ValueError, KeyError) as e:
             print(f"a3c: reward-collapse guard: cannot load {path} ({e}); carrying on", flush=True)
             self.rollbacks_to_best = self.cfg.max_rollbacks
@@ -191,6 +255,8 @@ class Master:
             "rollbacks": self.rollbacks,
             "rollbacks_to_best": self.rollbacks_to_best,
             "rollback_version": self.rollback_version,
+            "lag_dropped": self.lag_dropped,
+            "lag_scaled": self.lag_scaled,
             "trained_seconds": self.trained_seconds + time.monotonic() - self.segment_start,
             "torch_rng": torch.get_rng_state(),
             "config": self.cfg.to_dict(),
@@ -209,8 +275,8 @@ class Master:
             print(f"a3c: could not write {name} ({e.strerror or e}); the previous {name} is kept", flush=True)
             return False
 
-    def handle(self, i: int, status: MPI.Status) -> bool:
-        """Apply worker i's gradient and send it fresh parameters; False once it has been told to stop."""
+    def admit(self, i: int, status: MPI.Status) -> bool:
+        """Check worker i's message; False (and the worker told to stop) if the run is ending."""
         msg = self.inbox[i]
         if comm.received_floats(status) != len(msg.buf):
             raise RuntimeError(f"rank {self.workers[i]} sent {comm.received_floats(status)} floats, not {len(msg.buf)}")
@@ -219,16 +285,30 @@ class Master:
         if self.stopping or self.global_step >= self.cfg.total_steps:
             self.reply(i, comm.CMD_STOP)
             return False
-        version = int(msg.ints[comm.G_VERSION])
-        # Updates other workers applied since this gradient's parameters were sent.
-        lag = self.updates - version
-        if version < self.rollback_version:
-            self.stale_dropped += 1
-        else:
-            self.apply(msg)
-        self.account(msg, lag)
+        return True
+
+    def lag(self, i: int) -> int:
+        """Updates applied since worker i's parameters were sent (by other workers, or by rollbacks)."""
+        return self.updates - int(self.inbox[i].ints[comm.G_VERSION])
+
+    def handle(self, i: int, status: MPI.Status) -> bool:
+        """Async mode: apply worker i's gradient and send it fresh parameters; False once it is told to stop."""
+        if not self.admit(i, status):
+            return False
+        lag = self.lag(i)
+        self.apply(i, lag)
+        self.account(self.inbox[i], lag)
         self.reply(i, comm.CMD_TRAIN)
         return True
+
+    def handle_round(self, ready: list[int]) -> None:
+        """Sync mode: one update from every ready worker's gradient, then the same parameters to all of them."""
+        lags = [self.lag(i) for i in ready]
+        self.apply_round(ready)
+        for i, lag in zip(ready, lags):
+            self.account(self.inbox[i], lag)
+        for i in ready:
+            self.reply(i, comm.CMD_TRAIN)
 
     def fail(self, reason: str) -> None:
         print(f"a3c: {reason}; stopping the run (its traceback is above)", flush=True)
@@ -270,6 +350,8 @@ class Master:
                 "health/rollbacks": self.rollbacks,
                 "health/env_restarts": self.env_restarts,
                 "health/checkpoint_failures": self.save_failures,
+                "policy/lag_dropped": self.lag_dropped,
+                "policy/lag_scaled": self.lag_scaled,
             }
             self.marks = (cpu, wall, self.busy)
             lr = learning_rate(cfg, self.global_step)
@@ -289,11 +371,17 @@ class Master:
             self.reply(i, comm.CMD_TRAIN)
         receiving = [self.listen(i) for i in range(len(self.workers))]
         status = MPI.Status()
-        cpu_start, self.busy = time.process_time(), 0.0
+        cpu_start, self.busy, self.busy_cpu = time.process_time(), 0.0, 0.0
         self.marks = (cpu_start, start, 0.0)
-        while any(r != MPI.REQUEST_NULL for r in receiving):
+        self.last_frame_time = start
+        ready: list[int] = []  # sync mode: workers whose gradient for this round is in
+        while any(r != MPI.REQUEST_NULL for r in receiving) or ready:
             if self.stop.requested():
                 self.begin_stop(self.stop.name())
+            if self.stopping:
+                for i in ready:
+                    self.reply(i, comm.CMD_STOP)
+                ready.clear()
             if self.past_deadline():
                 silent = [self.workers[i] for i, r in enumerate(receiving) if r != MPI.REQUEST_NULL]
                 print(f"a3c: ranks {silent} did not report within 8 s; leaving them", flush=True)
@@ -305,15 +393,28 @@ class Master:
             give_up = None if self.stopping else self.stop.requested
             i = comm.wait_any(receiving, poll, timeout=0.5, status=status, give_up=give_up)
             if i is not None:
-                t0 = time.perf_counter()
-                receiving[i] = self.listen(i) if self.handle(i, status) else MPI.REQUEST_NULL
+                t0, c0 = time.perf_counter(), time.process_time()
+                if self.cfg.mode == "async":
+                    receiving[i] = self.listen(i) if self.handle(i, status) else MPI.REQUEST_NULL
+                else:
+                    receiving[i] = MPI.REQUEST_NULL
+                    if self.admit(i, status):
+                        ready.append(i)
+                    if ready and all(r == MPI.REQUEST_NULL for r in receiving):
+                        ready.sort()
+                        self.handle_round(ready)
+                        for j in ready:
+                            receiving[j] = self.listen(j)
+                        ready.clear()
                 self.busy += time.perf_counter() - t0
+                self.busy_cpu += time.process_time() - c0
             self.periodic(time.monotonic())
         for request in self.sending:
             comm.wait(request, poll, give_up=self.past_deadline)
         wall = time.monotonic() - start
         saved = self.periodic(time.monotonic(), final=True)
         self.monitor.close()
+        gradients = max(self.gradients, 1)
         return {
             "global_step": self.global_step,
             "start_step": self.start_step,
@@ -322,10 +423,18 @@ class Master:
             "episodes": self.episodes,
             "wall_seconds": wall,
             "trained_seconds": self.trained_seconds + wall,
-            "fps": (self.global_step - self.start_step) / wall,
+            # over the time the frames took: not the start-up, nor the wait for workers after the last one
+            "fps": (self.global_step - self.start_step) / max(self.last_frame_time - start, 1e-9),
             "master_cpu_share": (time.process_time() - cpu_start) / wall,
             "master_busy_share": self.busy / wall,
-            "master_ms_per_gradient": 1000 * self.busy / max(self.updates - self.start_updates, 1),
+            "gradients": self.gradients,
+            "master_ms_per_gradient": 1000 * self.busy / gradients,
+            "master_cpu_ms_per_gradient": 1000 * self.busy_cpu / gradients,
+            "lag_mean": self.lag_sum / gradients,
+            "lag_max": self.lag_max,
+            "lag_dropped": self.lag_dropped,
+            "lag_scaled": self.lag_scaled,
+            "params_sha256": checkpoint.params_digest(self.params),
             "rejected_gradients": self.rejected,
             "stale_gradients_dropped": self.stale_dropped,
             "env_restarts": self.env_restarts,

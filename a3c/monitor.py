@@ -75,6 +75,9 @@ class Monitor:
             w.add_histogram("losses/grad_norm_hist", columns[:, 3], step)
             w.add_scalar("policy/lag_mean", float(np.mean(self.lags)), step)
             w.add_scalar("policy/lag_max", float(np.max(self.lags)), step)
+            # integer bins, so each bar is one lag value
+            lags = np.array(self.lags)
+            w.add_histogram("policy/lag_hist", lags, step, bins=np.arange(-0.5, lags.max() + 1.5))
         for tag, value in extra.items():
             w.add_scalar(tag, value, step)
         self.updates.clear()

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from a3c.config import Config
-from a3c.master import make_optimizer
+from a3c.master import flat_optimizer_state, make_optimizer
 from a3c.model import ActorCritic, flatten_parameters, num_parameters
 
 
@@ -50,3 +50,43 @@ def test_flatten_rejects_wrong_size():
     model = ActorCritic((4, 96, 96), 4)
     with pytest.raises(ValueError, match="floats"):
         flatten_parameters(model, np.empty(3, np.float32), np.empty(3, np.float32))
+
+
+@pytest.mark.parametrize("name", ["rmsprop", "adam"])
+def test_one_flat_optimizer_tensor_steps_like_one_per_parameter(name):
+    """Rank 0's optimizer sees the flat parameter buffer as one tensor. Both optimizers are elementwise, so
+    that is the same update; and a per-tensor state from an older checkpoint converts to the flat one."""
+    cfg = Config(optimizer=name)
+    torch.manual_seed(0)
+    per_tensor = ActorCritic((4, 48, 48), 4, hidden_size=32)
+    flat_model = ActorCritic((4, 48, 48), 4, hidden_size=32)
+    flat_model.load_state_dict(per_tensor.state_dict())
+    n = num_parameters(flat_model)
+    params, grads = np.empty(n, np.float32), np.zeros(n, np.float32)
+    flatten_parameters(flat_model, params, grads)
+    flat = torch.from_numpy(params)
+    per_opt, flat_opt = make_optimizer(cfg, per_tensor.parameters()), make_optimizer(cfg, [flat])
+
+    def step_both(optimizers, seed):
+        g = torch.randn(n, generator=torch.Generator().manual_seed(seed))
+        torch.nn.utils.vector_to_parameters(g, [p.grad for p in per_tensor.parameters()])
+        flat.grad = g.clone()
+        for opt in optimizers:
+            opt.step()
+
+    for per in per_tensor.parameters():
+        per.grad = torch.zeros_like(per)
+    for seed in range(3):
+        step_both([per_opt, flat_opt], seed)
+    vector = torch.nn.utils.parameters_to_vector(per_tensor.parameters()).detach()
+    assert torch.allclose(flat, vector, rtol=0, atol=1e-7)
+
+    converted = flat_optimizer_state(per_opt.state_dict())
+    assert len(converted["param_groups"][0]["params"]) == 1
+    reloaded = make_optimizer(cfg, [flat])
+    reloaded.load_state_dict(converted)
+    step_both([per_opt, reloaded], 99)
+    vector = torch.nn.utils.parameters_to_vector(per_tensor.parameters()).detach()
+    assert torch.allclose(flat, vector, rtol=0, atol=1e-7)
+    state = reloaded.state_dict()
+    assert flat_optimizer_state(state) is state  # a flat state passes through untouched

@@ -76,7 +76,7 @@ def master_alone(gradients: int) -> dict:
     out = subprocess.run(cmd, cwd=ROOT, env=mpi_environment(), capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise RuntimeError(f"a3c.bench_master failed:\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return json.loads(next(line for line in reversed(out.stdout.splitlines()) if line.startswith('{"workers"')))
 
 
 def main(argv=None) -> int:

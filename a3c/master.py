@@ -179,6 +179,8 @@ class Master:
         self.gradients, self.lag_sum, self.lag_max = self.gradients + 1, self.lag_sum + lag, max(self.lag_max, lag)
         self.last_frame_time = time.monotonic()
         self.global_step += int(ints[comm.G_FRAMES])
+        if self.first_gradient is None:
+            self.first_gradient = (self.last_frame_time, self.global_step)
         self.env_restarts += int(ints[comm.G_ENV_RESTARTS])
         self.monitor.record_update(
             float(h[comm.G_POLICY_LOSS]),
@@ -373,7 +375,7 @@ class Master:
         status = MPI.Status()
         cpu_start, self.busy, self.busy_cpu = time.process_time(), 0.0, 0.0
         self.marks = (cpu_start, start, 0.0)
-        self.last_frame_time = start
+        self.last_frame_time, self.first_gradient = start, None
         ready: list[int] = []  # sync mode: workers whose gradient for this round is in
         while any(r != MPI.REQUEST_NULL for r in receiving) or ready:
             if self.stop.requested():
@@ -415,6 +417,10 @@ class Master:
         saved = self.periodic(time.monotonic(), final=True)
         self.monitor.close()
         gradients = max(self.gradients, 1)
+        # frames/s from the first gradient's arrival to the last one's: neither the workers' start-up nor the
+        # wait for them after the budget is in it, nor the first gradient's frames, made before the clock starts
+        first_time, first_step = self.first_gradient or (start, self.start_step)
+        fps = (self.global_step - first_step) / max(self.last_frame_time - first_time, 1e-9)
         return {
             "global_step": self.global_step,
             "start_step": self.start_step,
@@ -423,8 +429,7 @@ class Master:
             "episodes": self.episodes,
             "wall_seconds": wall,
             "trained_seconds": self.trained_seconds + wall,
-            # over the time the frames took: not the start-up, nor the wait for workers after the last one
-            "fps": (self.global_step - self.start_step) / max(self.last_frame_time - start, 1e-9),
+            "fps": fps,
             "master_cpu_share": (time.process_time() - cpu_start) / wall,
             "master_busy_share": self.busy / wall,
             "gradients": self.gradients,

@@ -30,6 +30,8 @@ def parts(master, repeats: int = 200) -> dict[str, float]:
         "check_ms": lambda: master.finite(grad),
         "optimizer_step_ms": lambda: master.step(master.inbox_grads[0], 1e-9),  # tiny lr: weights stay put
         "copy_params_ms": lambda: master.outbox[0].payload.__setitem__(slice(None), master.params),
+        # what the optimizer step cost with torch's own RMSprop.step (a new sqrt tensor every step)
+        "torch_optimizer_step_ms": lambda: torch_step(master),
     }
     for name, fn in steps.items():
         fn()
@@ -39,6 +41,11 @@ def parts(master, repeats: int = 200) -> dict[str, float]:
         timings[name] = 1000 * (time.perf_counter() - start) / repeats
     master.updates = 0
     return timings
+
+
+def torch_step(master) -> None:
+    master.flat.grad = master.inbox_grads[0]
+    master.optimizer.step()
 
 
 def synthetic_worker(world, n_params: int, poll: float) -> None:

@@ -40,6 +40,19 @@ def make_optimizer(cfg: Config, params) -> torch.optim.Optimizer:
     return optimizer
 
 
+def rmsprop_step(optimizer: torch.optim.RMSprop, param: torch.Tensor, grad: torch.Tensor, lr: float, scratch) -> None:
+    """torch's RMSprop step (no momentum, not centered, no weight decay), with the square root written into a
+    buffer allocated once instead of a new tensor the size of the network every step. Same operations in the
+    same order as torch's, so the same bits (tests/test_model.py)."""
+    group, state = optimizer.param_groups[0], optimizer.state[param]
+    square_avg = state["square_avg"]
+    square_avg.mul_(group["alpha"]).addcmul_(grad, grad, value=1 - group["alpha"])
+    torch.sqrt(square_avg, out=scratch).add_(group["eps"])
+    param.addcdiv_(grad, scratch, value=-lr)
+    state["step"] += 1
+    group["lr"] = lr
+
+
 def flat_optimizer_state(saved: dict) -> dict:
     """An optimizer state_dict over the one flat parameter tensor.
 
@@ -80,6 +93,7 @@ class Master:
         self.inbox = [comm.GradientMessage(n) for _ in self.workers]
         self.inbox_grads = [torch.from_numpy(msg.payload) for msg in self.inbox]
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average
+        self.scratch = torch.empty_like(self.flat)
         self.outbox = [comm.ParamsMessage(n) for _ in self.workers]
         self.sending = [MPI.REQUEST_NULL for _ in self.workers]
         self.global_step = self.updates = self.episodes = self.rejected = self.env_restarts = 0
@@ -139,11 +153,14 @@ class Master:
         return False
 
     def step(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
-        self.flat.grad = grad
         lr = learning_rate(self.cfg, self.global_step) * lr_scale
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-        self.optimizer.step()
+        if self.cfg.optimizer == "rmsprop":
+            rmsprop_step(self.optimizer, self.flat, grad, lr, self.scratch)
+        else:
+            self.flat.grad = grad
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
+            self.optimizer.step()
         self.updates += 1
 
     def apply(self, i: int, lag: int) -> None:

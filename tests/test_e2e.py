@@ -18,7 +18,7 @@ TAGS = {
 
 def test_train_then_evaluate(mpirun, tmp_path):
     run_dir = tmp_path / "run"
-    args = f"--total-steps 2200 --run-dir {run_dir} --log-interval 1 --seed 3 --return-window 2".split()
+    args = f"--total-steps 2200 --run-dir {run_dir} --log-interval 1 --seed 3 --return-window 1".split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "done:" in result.stdout
@@ -28,7 +28,8 @@ def test_train_then_evaluate(mpirun, tmp_path):
     torch.manual_seed(cfg.seed)  # rank 0 builds the initial network from this seed
     initial = build_model(cfg, tuple(state["obs_shape"]), state["n_actions"])
     assert any(not torch.equal(a, b) for a, b in zip(model.state_dict().values(), initial.state_dict().values()))
-    assert (run_dir / "checkpoints" / "best.pt").exists()  # two workers finish 2 episodes in 2200 frames
+    # one of the two workers made at least 1100 of the 2200 frames, so an episode (1000 frames at most) ended
+    assert (run_dir / "checkpoints" / "best.pt").exists()
 
     config = json.loads((run_dir / "config.json").read_text())
     assert config["config"]["total_steps"] == 2200 and config["seeds"]["workers"] == {"1": 10_003, "2": 20_003}

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from a3c.config import Config
-from a3c.master import flat_optimizer_state, make_optimizer
+from a3c.master import flat_optimizer_state, make_optimizer, rmsprop_step
 from a3c.model import ActorCritic, flatten_parameters, num_parameters
 
 
@@ -90,3 +90,24 @@ def test_one_flat_optimizer_tensor_steps_like_one_per_parameter(name):
     assert torch.allclose(flat, vector, rtol=0, atol=1e-7)
     state = reloaded.state_dict()
     assert flat_optimizer_state(state) is state  # a flat state passes through untouched
+
+
+def test_rank0_rmsprop_step_is_torch_rmsprop_bit_for_bit():
+    """Rank 0's RMSprop reuses one buffer for the square root; the result must be torch's, exactly."""
+    cfg = Config()
+    g = torch.Generator().manual_seed(1)
+    mine = torch.randn(5000, generator=g)
+    theirs = mine.clone()
+    mine_opt, theirs_opt = make_optimizer(cfg, [mine]), make_optimizer(cfg, [theirs])
+    scratch = torch.empty_like(mine)
+    for lr in (1e-3, 5e-4, 1e-4):
+        grad = torch.randn(5000, generator=g) * 10
+        theirs.grad = grad.clone()
+        for group in theirs_opt.param_groups:
+            group["lr"] = lr
+        theirs_opt.step()
+        rmsprop_step(mine_opt, mine, grad, lr, scratch)
+        assert torch.equal(mine, theirs)
+    assert torch.equal(mine_opt.state[mine]["square_avg"], theirs_opt.state[theirs]["square_avg"])
+    assert float(mine_opt.state[mine]["step"]) == float(theirs_opt.state[theirs]["step"]) == 3
+    assert not torch.equal(mine, torch.randn(5000, generator=torch.Generator().manual_seed(1)))  # it moved

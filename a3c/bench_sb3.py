@@ -29,6 +29,7 @@ import sys
 import time
 from pathlib import Path
 
+from a3c.bench_scaling import mpi_environment
 from a3c.evaluate import DEFAULT_SEED, actor, make_eval_env, run_episode, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,8 +39,7 @@ def run_a3c(out: Path, seconds: float, cores: int) -> dict:
     run_dir = out / "a3c"
     cmd = [str(ROOT / "mpirun.sh"), "-n", str(cores + 1), "--run-dir", str(run_dir)]
     cmd += ["--log-interval", "30"]
-    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
-    env.setdefault("VIRTUAL_ENV", str(Path(sys.executable).parents[1]))
+    env = mpi_environment()
     with open(out / "a3c.log", "w") as log:
         start = time.monotonic()
         job = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)

@@ -245,6 +245,42 @@ def test_collapse_guard_rolls_back_to_best_and_gives_up_after_max_rollbacks(tmp_
     assert scalars(run_dir, "health/rollbacks")[-1][1] == rollbacks
 
 
+def test_after_a_rollback_a_new_best_needs_a_full_window(tmp_path):
+    """Rank 0's bookkeeping alone (no workers), fed made-up episodes. A fresh run takes a best from 10
+    episodes; once a rollback has emptied the window, a 10-episode peak is too noisy to be a best that the
+    full window will be judged against, so only a full window of episodes may set one."""
+    from mpi4py import MPI
+
+    from a3c.comm import GradientMessage
+    from a3c.config import Config
+    from a3c.master import Master
+    from a3c.shutdown import StopRequest
+
+    cfg = Config(run_dir=str(tmp_path), return_window=20, collapse_drop=50.0).validate()
+    master = Master(cfg, MPI.COMM_SELF, tmp_path, StopRequest())
+    master.segment_start = master.last_frame_time = time.monotonic()  # as run() would set them
+    master.first_gradient = None
+    msg = GradientMessage(master.params.size)
+
+    def episodes(ret: float, count: int) -> None:
+        for _ in range(count):
+            msg.write_header(master.updates, 25, 100, 0.0, 0.0, 1.0, 1.0, episodes=[(ret, 1000)])
+            master.account(msg, lag=0)
+
+    episodes(100.0, 10)
+    assert master.best_return == 100.0 and (tmp_path / "checkpoints" / "best.pt").exists()
+    for _ in range(20):  # zeros until the full window's mean is 50 below the best
+        episodes(0.0, 1)
+        if master.rollbacks:
+            break
+    assert master.rollbacks == 1 and len(master.monitor.returns) == 0
+    episodes(400.0, 19)
+    assert master.best_return == 100.0  # 19 episodes of 400 are not yet a best
+    episodes(400.0, 1)
+    assert master.best_return == 400.0
+    master.monitor.close()
+
+
 def fake_checkpoint(path) -> None:
     torch.save({"format": 1, **{key: 0 for key in checkpoint.REQUIRED}, "model": {"w": torch.zeros(1000)}}, path)
 

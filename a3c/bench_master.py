@@ -21,18 +21,25 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def parts(master, repeats: int = 200) -> dict[str, float]:
+def parts(master, repeats: int = 200) -> dict:
     """Milliseconds of each step of one apply, timed alone on rank 0's real buffers."""
-    grad = master.inbox[0].payload
+    from a3c import fused
+    from a3c.master import rmsprop_step
+
+    grad, grad_t = master.inbox[0].payload, master.inbox_grads[0]
     grad[:] = 1e-6
-    timings = {}
+    timings: dict = {"compiled_step": fused.native() is not None}
     steps = {
         "check_ms": lambda: master.finite(grad),
         "optimizer_step_ms": lambda: master.step(master.inbox_grads[0], 1e-9),  # tiny lr: weights stay put
         "copy_params_ms": lambda: master.outbox[0].payload.__setitem__(slice(None), master.params),
-        # what the optimizer step cost with torch's own RMSprop.step (a new sqrt tensor every step)
+        # the same step with torch's vector operations (what runs without a C compiler), and with torch's own
+        # RMSprop.step, which also allocates a new sqrt tensor every step
+        "torch_ops_step_ms": lambda: rmsprop_step(master.optimizer, master.flat, grad_t, 1e-9, master.scratch, False),
         "torch_optimizer_step_ms": lambda: torch_step(master),
     }
+    if master.cfg.optimizer != "rmsprop":
+        del steps["torch_ops_step_ms"]
     for name, fn in steps.items():
         fn()
         start = time.perf_counter()

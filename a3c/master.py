@@ -20,7 +20,7 @@ import torch
 from mpi4py import MPI
 
 import envs
-from a3c import checkpoint, comm
+from a3c import checkpoint, comm, fused
 from a3c.config import Config
 from a3c.model import build_model, flatten_parameters, num_parameters
 from a3c.monitor import Monitor
@@ -40,15 +40,19 @@ def make_optimizer(cfg: Config, params) -> torch.optim.Optimizer:
     return optimizer
 
 
-def rmsprop_step(optimizer: torch.optim.RMSprop, param: torch.Tensor, grad: torch.Tensor, lr: float, scratch) -> None:
-    """torch's RMSprop step (no momentum, not centered, no weight decay), with the square root written into a
-    buffer allocated once instead of a new tensor the size of the network every step. Same operations in the
-    same order as torch's, so the same bits (tests/test_model.py)."""
+def rmsprop_step(
+    optimizer: torch.optim.RMSprop, param: torch.Tensor, grad: torch.Tensor, lr: float, scratch, compiled: bool = True
+) -> None:
+    """torch's RMSprop step (no momentum, not centered, no weight decay) in one compiled pass (a3c/fused.c),
+    or where that cannot run (or not `compiled`), with torch's operations and the square root written into a buffer allocated
+    once instead of a new tensor the size of the network every step. The second is torch's step bit for bit;
+    the first differs only in a correctly rounded square root (tests/test_model.py)."""
     group, state = optimizer.param_groups[0], optimizer.state[param]
     square_avg = state["square_avg"]
-    square_avg.mul_(group["alpha"]).addcmul_(grad, grad, value=1 - group["alpha"])
-    torch.sqrt(square_avg, out=scratch).add_(group["eps"])
-    param.addcdiv_(grad, scratch, value=-lr)
+    if not (compiled and fused.rmsprop(param, square_avg, grad, lr, group["alpha"], group["eps"])):
+        square_avg.mul_(group["alpha"]).addcmul_(grad, grad, value=1 - group["alpha"])
+        torch.sqrt(square_avg, out=scratch).add_(group["eps"])
+        param.addcdiv_(grad, scratch, value=-lr)
     state["step"] += 1
     group["lr"] = lr
 

@@ -2,6 +2,7 @@
 
 python -m a3c.plot RUN_DIR [--out curve.png] [--eval eval.json --hist scores.png]
 python -m a3c.plot RUN_DIR --dips 200        # every collapse of the moving average deeper than 200
+python -m a3c.plot RUN_A RUN_B ... --out compare.png [--at 500000 1000000]   # runs side by side, by frames
 """
 
 from __future__ import annotations
@@ -60,6 +61,57 @@ def dips(
     return found
 
 
+def compare_table(curves: dict[str, tuple[np.ndarray, np.ndarray]], window: int, at: list[int]) -> list[dict]:
+    """Per run: the moving average as it stood at each frame count in `at` (None before the run got there),
+    and the mean of every episode return up to the frame count all runs reached (the area under the curve,
+    which rewards learning early and staying up, where the moving average at one point is noisy)."""
+    common = min(frames[-1] for frames, _ in curves.values())
+    rows = []
+    for name, (frames, returns) in curves.items():
+        smooth = moving_average(returns, window)
+        row = {"run": name, "episodes": len(returns), "frames": int(frames[-1]), "common_frames": int(common)}
+        for frame in at:
+            i = int(np.searchsorted(frames, frame, side="right")) - 1
+            row[f"ma@{frame}"] = float(smooth[i]) if i >= 0 and frames[-1] >= frame else None
+        row["mean_to_common"] = float(returns[frames <= common].mean())
+        row["final_ma"] = float(smooth[-1])
+        row["best_ma"] = float(smooth[window - 1 :].max()) if len(returns) >= window else None
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict], at: list[int]) -> str:
+    def cell(value, width):
+        return f"{value:{width}.1f}" if value is not None else "-".rjust(width)
+
+    head = [f"{'run':<24} {'episodes':>8} {'frames':>11}"] + [f"MA@{a:,}".rjust(13) for a in at]
+    head += [f"mean to {rows[0]['common_frames']:,}".rjust(18), f"{'best MA':>8}", f"{'final MA':>8}"]
+    lines = [" ".join(head)]
+    for r in rows:
+        line = [f"{r['run']:<24} {r['episodes']:>8,} {r['frames']:>11,}"] + [cell(r[f"ma@{a}"], 13) for a in at]
+        line += [cell(r["mean_to_common"], 18), cell(r["best_ma"], 8), cell(r["final_ma"], 8)]
+        lines.append(" ".join(line))
+    return "\n".join(lines)
+
+
+def plot_compare(curves: dict[str, tuple[np.ndarray, np.ndarray]], out: Path, window: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, (frames, returns) in curves.items():
+        ax.plot(frames / 1e6, moving_average(returns, window), label=name)
+    ax.axhline(-30, color="gray", ls=":", lw=1, label="random policy (about -30)")
+    ax.set_xlabel("env frames (millions)")
+    ax.set_ylabel(f"raw episode return, mean of last {window}")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+
+
 def plot_curve(run_dir: Path, out: Path, window: int = 100) -> None:
     import matplotlib
 
@@ -100,8 +152,15 @@ def plot_scores(eval_json: Path, out: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="a3c.plot", description=__doc__.split("\n\n")[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--out", type=Path, default=None, help="curve PNG (default RUN_DIR/curve.png)")
+    p.add_argument("run_dir", type=Path, nargs="+", help="one run, or several to compare")
+    p.add_argument(
+        "--out", type=Path, default=None,
+        help="curve PNG (default RUN_DIR/curve.png; with several runs, compare.png here)",
+    )  # fmt: skip
+    p.add_argument(
+        "--at", type=int, nargs="+", default=[], metavar="FRAMES",
+        help="with several runs: also print each one's moving average at these frame counts",
+    )  # fmt: skip
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     p.add_argument("--eval", type=Path, default=None, help="an a3c.evaluate JSON to histogram")
     p.add_argument("--hist", type=Path, default=None, help="score histogram PNG (default next to --eval)")
@@ -110,14 +169,26 @@ def main(argv=None) -> int:
         help="instead of plotting, list every fall of the moving average more than DEPTH below its best",
     )  # fmt: skip
     args = p.parse_args(argv)
+    if len(args.run_dir) > 1 and (args.dips is not None or args.eval):
+        p.error("--dips and --eval take one run")
     try:
+        if len(args.run_dir) > 1:
+            curves = {}
+            for run_dir in args.run_dir:
+                frames, _, returns = episode_curve(run_dir)
+                curves[run_dir.name] = (frames, returns)
+            rows = compare_table(curves, args.window, args.at)
+            print(format_table(rows, args.at))
+            plot_compare(curves, args.out or Path("compare.png"), args.window)
+            return 0
+        run_dir = args.run_dir[0]
         if args.dips is not None:
-            frames, _, returns = episode_curve(args.run_dir)
+            frames, _, returns = episode_curve(run_dir)
             print(f"{'fell past':>12} {'bottom':>12} {'back at':>12} {'depth':>7}")
             for fell, bottom, back, deep in dips(frames, returns, args.window, args.dips):
                 print(f"{fell:>12,} {bottom:>12,} {back if back is None else f'{back:,}':>12} {deep:7.1f}")
             return 0
-        plot_curve(args.run_dir, args.out or args.run_dir / "curve.png", args.window)
+        plot_curve(run_dir, args.out or run_dir / "curve.png", args.window)
         if args.eval:
             plot_scores(args.eval, args.hist or args.eval.with_suffix(".png"))
     except (ValueError, OSError, KeyError) as e:

@@ -2,21 +2,16 @@
 
 Per polygon, pygame.gfxdraw costs a Python call into SDL_gfx for the outline and another for the fill, and
 SDL_gfx locks the surface, converts the colour and clips every anti-aliased pixel one function call at a time.
-`gfx.c` does the same arithmetic for all of a frame's polygons in one call. It is compiled on first use with
-the system C compiler into a per-user cache; where there is none, or `FASTCARRACING_NATIVE=0` is set,
-`draw_polygons` uses pygame.gfxdraw itself, which is slower and gives the same pixels.
+`gfx.c` does the same arithmetic for all of a frame's polygons in one call. It is compiled on first use
+(envs/native.py); where there is no C compiler, or `FASTCARRACING_NATIVE=0` is set, `draw_polygons` uses
+pygame.gfxdraw itself, which is slower and gives the same pixels.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import platform
-import shutil
-import subprocess
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -24,46 +19,15 @@ import numpy as np
 import pygame
 from pygame import gfxdraw
 
+from envs import native as native_build
+
 SOURCE = Path(__file__).with_name("gfx.c")
-_FLAGS = ["-O3", "-shared", "-fPIC", "-fwrapv", "-fno-fast-math"]  # int overflow wraps; floats stay IEEE
+_FLAGS = ["-O3", "-fwrapv", "-fno-fast-math"]  # int overflow wraps; floats stay IEEE
 # Within this range no intermediate of SDL_gfx's integer arithmetic overflows, so nothing depends on how the
 # compiler that built pygame treated overflow. CarRacing's culled polygons stay within ~1,000 px of the window.
 SAFE_COORDINATE = 8192
 _lib = None
 _tried = False
-
-
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "a3c-carracing"
-
-
-def _compile() -> Path | None:
-    """The shared library for this source, built once per source version and machine; None without a compiler."""
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-    if compiler is None:
-        return None
-    source = SOURCE.read_bytes()
-    key = hashlib.sha256(source + " ".join([compiler, *_FLAGS, platform.machine()]).encode()).hexdigest()[:16]
-    target = _cache_dir() / f"gfx-{key}.so"
-    if target.exists():
-        return target
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # Several MPI ranks may import this at once: each builds its own file and renames it into place.
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    try:
-        command = [compiler, *_FLAGS, "-o", tmp, str(SOURCE)]
-        done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=120)
-        if done.returncode != 0:
-            raise OSError(f"{compiler} failed: {done.stderr.strip().splitlines()[-1:]}")
-        os.replace(tmp, target)
-    except subprocess.SubprocessError as e:
-        raise OSError(f"{compiler} failed: {e}") from e
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
 
 
 def native():
@@ -75,10 +39,7 @@ def native():
     if os.environ.get("FASTCARRACING_NATIVE", "1") == "0":
         return None
     try:
-        path = _compile()
-        if path is None:
-            raise OSError("no C compiler found (set CC)")
-        lib = ctypes.CDLL(str(path))
+        lib = native_build.load(SOURCE, _FLAGS)
     except OSError as e:
         warnings.warn(f"FastCarRacing draws with pygame.gfxdraw, slower: cannot build {SOURCE.name}: {e}", stacklevel=2)
         return None

@@ -92,8 +92,9 @@ def test_one_flat_optimizer_tensor_steps_like_one_per_parameter(name):
     assert flat_optimizer_state(state) is state  # a flat state passes through untouched
 
 
-def test_rank0_rmsprop_step_is_torch_rmsprop_bit_for_bit():
-    """Rank 0's RMSprop reuses one buffer for the square root; the result must be torch's, exactly."""
+def test_rank0_rmsprop_without_the_compiled_step_is_torch_rmsprop_bit_for_bit():
+    """Where a3c/fused.c cannot be built, rank 0 steps with torch's operations and one reused buffer for the
+    square root; the result must be torch's RMSprop.step, exactly."""
     cfg = Config()
     g = torch.Generator().manual_seed(1)
     mine = torch.randn(5000, generator=g)
@@ -106,8 +107,42 @@ def test_rank0_rmsprop_step_is_torch_rmsprop_bit_for_bit():
         for group in theirs_opt.param_groups:
             group["lr"] = lr
         theirs_opt.step()
-        rmsprop_step(mine_opt, mine, grad, lr, scratch)
+        rmsprop_step(mine_opt, mine, grad, lr, scratch, compiled=False)
         assert torch.equal(mine, theirs)
     assert torch.equal(mine_opt.state[mine]["square_avg"], theirs_opt.state[theirs]["square_avg"])
     assert float(mine_opt.state[mine]["step"]) == float(theirs_opt.state[theirs]["step"]) == 3
     assert not torch.equal(mine, torch.randn(5000, generator=torch.Generator().manual_seed(1)))  # it moved
+
+
+def test_compiled_rmsprop_step_is_the_float32_formula_exactly_and_torch_to_one_ulp():
+    """a3c/fused.c in one pass: s <- alpha s + (1 - alpha) g^2, then w <- w - lr g / (sqrt(s) + eps), each
+    operation rounded to float32 in that order, with a correctly rounded square root. numpy's float32 does the
+    same operations the same way, so the bits must agree; torch's vectorised sqrt may be one ulp off."""
+    from a3c import fused
+
+    if fused.native() is None:
+        pytest.skip("no C compiler")
+    cfg = Config()
+    g = torch.Generator().manual_seed(2)
+    n = 100_003  # not a multiple of any vector width, so the loop's tail runs too
+    mine = torch.randn(n, generator=g)
+    torch_ref = mine.clone()
+    w = mine.numpy().copy()
+    s = np.ones(n, np.float32)
+    mine_opt, torch_opt = make_optimizer(cfg, [mine]), make_optimizer(cfg, [torch_ref])
+    alpha, one_minus, eps = np.float32(cfg.rmsprop_alpha), np.float32(1 - cfg.rmsprop_alpha), np.float32(cfg.optim_eps)
+    for lr in (1e-3, 5e-4, 1e-4):
+        grad = torch.randn(n, generator=g) * 10
+        grad[::7] *= 1e-4  # small and large squares both
+        rmsprop_step(mine_opt, mine, grad, lr, torch.empty_like(mine))
+        gn = grad.numpy()
+        s = s * alpha + one_minus * gn * gn
+        w = w + np.float32(-lr) * gn / (np.sqrt(s) + eps)
+        torch_ref.grad = grad.clone()
+        for group in torch_opt.param_groups:
+            group["lr"] = lr
+        torch_opt.step()
+        assert np.array_equal(mine.numpy(), w)
+        assert np.array_equal(mine_opt.state[mine]["square_avg"].numpy(), s)
+        assert torch.allclose(mine, torch_ref, rtol=1e-6, atol=1e-9)
+    assert float(mine_opt.state[mine]["step"]) == 3

@@ -1,4 +1,4 @@
-"""The collapse finder behind `a3c.plot --dips`, on a made-up return curve whose dips are known."""
+"""The collapse finder behind `a3c.plot --dips` and the table behind comparing runs, on made-up curves."""
 
 import numpy as np
 
@@ -17,3 +17,22 @@ def test_dips_finds_each_fall_its_bottom_and_its_recovery():
     assert back == 88_000  # the mean is back within 50 / 4 of 100 at nine good episodes out of ten
     assert last[2] is None and last[3] == 150
     assert dips(frames, np.full(len(returns), 7.0), window=10, depth=1) == []
+
+
+def test_compare_table_reads_each_run_at_the_same_frames():
+    """Runs are compared where they all are: the moving average as it stood at a frame count, and the mean
+    of every return up to the frames the shortest run reached."""
+    from a3c.plot import compare_table
+
+    frames = np.arange(1, 11) * 1000.0  # an episode every 1,000 frames
+    curves = {
+        "rising": (frames, np.arange(10) * 10.0),  # 0, 10, ..., 90
+        "short": (frames[:6], np.full(6, 5.0)),  # stops at 6,000 frames
+    }
+    rising, short = compare_table(curves, window=4, at=[4500, 9000])
+    assert rising["ma@4500"] == (0 + 10 + 20 + 30) / 4  # four episodes ended by 4,500 frames
+    assert rising["ma@9000"] == (50 + 60 + 70 + 80) / 4
+    assert short["ma@4500"] == 5.0 and short["ma@9000"] is None  # never got there
+    assert rising["common_frames"] == short["common_frames"] == 6000
+    assert rising["mean_to_common"] == (0 + 10 + 20 + 30 + 40 + 50) / 6
+    assert rising["best_ma"] == rising["final_ma"] == (60 + 70 + 80 + 90) / 4

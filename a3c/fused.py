@@ -1,0 +1,60 @@
+"""Rank 0's optimizer step compiled (a3c/fused.c), with torch's operations as the fallback.
+
+The step is about two thirds of rank 0's time per gradient with torch's operations (runs/baseline/
+bench_master_2core.txt); one pass over memory instead of five is what moves the worker count at which rank 0
+saturates. `A3C_NATIVE=0` turns it off, and so does a machine without a C compiler (with a warning).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import warnings
+from pathlib import Path
+
+import torch
+
+from envs import native as native_build
+
+SOURCE = Path(__file__).with_name("fused.c")
+# No FMA contraction and no fast-math: each operation rounds where torch's does. -fno-math-errno only lets
+# sqrtf vectorise (no errno for negative inputs, which a square average never is).
+FLAGS = ["-O3", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno"]
+_lib = None
+_tried = False
+
+
+def native():
+    """The compiled library, or None when it is disabled or cannot be built."""
+    global _lib, _tried
+    if not _tried:
+        _tried = True
+        if os.environ.get("A3C_NATIVE", "1") != "0":
+            try:
+                lib = native_build.load(SOURCE, FLAGS)
+                p, f = ctypes.c_void_p, ctypes.c_float
+                lib.rmsprop.argtypes = [p, p, p, ctypes.c_ssize_t, f, f, f, f]
+                lib.rmsprop.restype = None
+                _lib = lib
+            except OSError as e:
+                warnings.warn(
+                    f"rank 0 steps with torch's operations, slower: cannot build {SOURCE.name}: {e}", stacklevel=2
+                )
+    return _lib
+
+
+def _flat32(t: torch.Tensor) -> bool:
+    return t.dtype == torch.float32 and t.is_contiguous() and t.device.type == "cpu"
+
+
+def rmsprop(
+    param: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, lr: float, alpha: float, eps: float
+) -> bool:
+    """One RMSprop step (no momentum, not centred) in place; False, with nothing done, where it cannot run."""
+    lib = native()
+    if lib is None or not (_flat32(param) and _flat32(square_avg) and _flat32(grad)):
+        return False
+    if not param.numel() == square_avg.numel() == grad.numel():
+        raise ValueError(f"rmsprop: sizes differ: {param.numel()}, {square_avg.numel()}, {grad.numel()}")
+    lib.rmsprop(param.data_ptr(), square_avg.data_ptr(), grad.data_ptr(), param.numel(), alpha, 1 - alpha, eps, -lr)
+    return True

@@ -1,0 +1,61 @@
+"""The project's C sources, compiled on first use with the system C compiler into a per-user cache.
+
+`envs/gfx.c` (FastCarRacing's drawing) and `a3c/fused.c` (rank 0's optimizer step) are small enough that a
+wheel per platform would be more trouble than one `cc` call the first time they are needed. A library is
+built once per source version, flags, compiler and machine type; every caller has a pure-Python fallback for
+a machine without a compiler.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "a3c-carracing"
+
+
+def build(source: Path, flags: list[str]) -> Path | None:
+    """The shared library for this source and these flags, built if needed; None without a compiler.
+
+    Raises OSError when the compiler fails."""
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if compiler is None:
+        return None
+    text = source.read_bytes()
+    key = hashlib.sha256(text + " ".join([compiler, *flags, platform.machine()]).encode()).hexdigest()[:16]
+    target = cache_dir() / f"{source.stem}-{key}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # Several MPI ranks may import this at once: each builds its own file and renames it into place.
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        command = [compiler, "-shared", "-fPIC", *flags, "-o", tmp, str(source)]
+        done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=120)
+        if done.returncode != 0:
+            raise OSError(f"{compiler} failed: {done.stderr.strip().splitlines()[-1:]}")
+        os.replace(tmp, target)
+    except subprocess.SubprocessError as e:
+        raise OSError(f"{compiler} failed: {e}") from e
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+def load(source: Path, flags: list[str]) -> ctypes.CDLL:
+    """Build (if needed) and load; OSError, with the reason, where it cannot be."""
+    path = build(source, flags)
+    if path is None:
+        raise OSError("no C compiler found (set CC)")
+    return ctypes.CDLL(str(path))

@@ -29,11 +29,20 @@ from a3c import checkpoint
 FAST = ["--n-steps", "25", "--log-interval", "0.5", "--seed", "5"]
 
 
+def default_signals() -> None:
+    """A shell without job control starts background commands with SIGINT and SIGQUIT ignored, and a shell
+    cannot trap a signal ignored on entry: under `pytest &` mpirun.sh would never see the Ctrl-C these tests
+    send. The jobs start with the defaults a terminal would give them."""
+    for signum in (signal.SIGINT, signal.SIGQUIT):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 class Job:
     """A training job in the background, its output collected line by line."""
 
     def __init__(self, cmd: list[str], env: dict | None = None, **popen):
         self.lines: list[str] = []
+        popen.setdefault("preexec_fn", default_signals)
         self.proc = subprocess.Popen(
             cmd, cwd=ROOT, env=env or mpi_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen
         )

@@ -61,9 +61,11 @@ def dips(
     return found
 
 
-def compare_table(curves: dict[str, tuple[np.ndarray, np.ndarray]], window: int, at: list[int]) -> list[dict]:
+def compare_table(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]], window: int, at: list[int], above: float | None = None
+) -> list[dict]:
     """Per run: the moving average as it stood at each frame count in `at` (None before the run got there),
-    and the mean of every episode return up to the frame count all runs reached (the area under the curve,
+    the first frame at which a full window's average rose above `above` (None if it never did), and the mean of every episode return up to the frame count all runs reached (the area under the curve,
     which rewards learning early and staying up, where the moving average at one point is noisy)."""
     common = min(frames[-1] for frames, _ in curves.values())
     rows = []
@@ -73,6 +75,9 @@ def compare_table(curves: dict[str, tuple[np.ndarray, np.ndarray]], window: int,
         for frame in at:
             i = int(np.searchsorted(frames, frame, side="right")) - 1
             row[f"ma@{frame}"] = float(smooth[i]) if i >= 0 and frames[-1] >= frame else None
+        if above is not None:
+            full = np.nonzero(smooth[window - 1 :] > above)[0]
+            row["first_above"] = int(frames[window - 1 + full[0]]) if len(full) else None
         row["mean_to_common"] = float(returns[frames <= common].mean())
         row["final_ma"] = float(smooth[-1])
         row["best_ma"] = float(smooth[window - 1 :].max()) if len(returns) >= window else None
@@ -80,16 +85,20 @@ def compare_table(curves: dict[str, tuple[np.ndarray, np.ndarray]], window: int,
     return rows
 
 
-def format_table(rows: list[dict], at: list[int]) -> str:
+def format_table(rows: list[dict], at: list[int], above: float | None = None) -> str:
     def cell(value, width):
         return f"{value:{width}.1f}" if value is not None else "-".rjust(width)
 
     head = [f"{'run':<24} {'episodes':>8} {'frames':>11}"] + [f"MA@{a:,}".rjust(13) for a in at]
     head += [f"mean to {rows[0]['common_frames']:,}".rjust(18), f"{'best MA':>8}", f"{'final MA':>8}"]
+    if above is not None:
+        head.append(f"first MA > {above:g}".rjust(16))
     lines = [" ".join(head)]
     for r in rows:
         line = [f"{r['run']:<24} {r['episodes']:>8,} {r['frames']:>11,}"] + [cell(r[f"ma@{a}"], 13) for a in at]
         line += [cell(r["mean_to_common"], 18), cell(r["best_ma"], 8), cell(r["final_ma"], 8)]
+        if above is not None:
+            line.append(f"{r['first_above']:,}".rjust(16) if r["first_above"] is not None else "-".rjust(16))
         lines.append(" ".join(line))
     return "\n".join(lines)
 
@@ -161,6 +170,10 @@ def main(argv=None) -> int:
         "--at", type=int, nargs="+", default=[], metavar="FRAMES",
         help="with several runs: also print each one's moving average at these frame counts",
     )  # fmt: skip
+    p.add_argument(
+        "--above", type=float, default=None, metavar="RETURN",
+        help="with several runs: also print the first frame where each one's full-window average passed RETURN",
+    )  # fmt: skip
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     p.add_argument("--eval", type=Path, default=None, help="an a3c.evaluate JSON to histogram")
     p.add_argument("--hist", type=Path, default=None, help="score histogram PNG (default next to --eval)")
@@ -176,9 +189,10 @@ def main(argv=None) -> int:
             curves = {}
             for run_dir in args.run_dir:
                 frames, _, returns = episode_curve(run_dir)
-                curves[run_dir.name] = (frames, returns)
-            rows = compare_table(curves, args.window, args.at)
-            print(format_table(rows, args.at))
+                names = [d.name for d in args.run_dir]
+                curves[run_dir.name if names.count(run_dir.name) == 1 else str(run_dir)] = (frames, returns)
+            rows = compare_table(curves, args.window, args.at, args.above)
+            print(format_table(rows, args.at, args.above))
             plot_compare(curves, args.out or Path("compare.png"), args.window)
             return 0
         run_dir = args.run_dir[0]

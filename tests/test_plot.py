@@ -29,10 +29,11 @@ def test_compare_table_reads_each_run_at_the_same_frames():
         "rising": (frames, np.arange(10) * 10.0),  # 0, 10, ..., 90
         "short": (frames[:6], np.full(6, 5.0)),  # stops at 6,000 frames
     }
-    rising, short = compare_table(curves, window=4, at=[4500, 9000])
+    rising, short = compare_table(curves, window=4, at=[4500, 9000], above=20)
     assert rising["ma@4500"] == (0 + 10 + 20 + 30) / 4  # four episodes ended by 4,500 frames
     assert rising["ma@9000"] == (50 + 60 + 70 + 80) / 4
     assert short["ma@4500"] == 5.0 and short["ma@9000"] is None  # never got there
     assert rising["common_frames"] == short["common_frames"] == 6000
     assert rising["mean_to_common"] == (0 + 10 + 20 + 30 + 40 + 50) / 6
     assert rising["best_ma"] == rising["final_ma"] == (60 + 70 + 80 + 90) / 4
+    assert rising["first_above"] == 5000 and short["first_above"] is None  # (10+20+30+40)/4 = 25 at 5,000

@@ -8,8 +8,6 @@ saturates. `A3C_NATIVE=0` turns it off, and so does a machine without a C compil
 from __future__ import annotations
 
 import ctypes
-import os
-import warnings
 from pathlib import Path
 
 import torch
@@ -20,27 +18,20 @@ SOURCE = Path(__file__).with_name("fused.c")
 # No FMA contraction and no fast-math: each operation rounds where torch's does. -fno-math-errno only lets
 # sqrtf vectorise (no errno for negative inputs, which a square average never is).
 FLAGS = ["-O3", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno"]
-_lib = None
-_tried = False
+
+
+def _declare(lib) -> None:
+    p, f = ctypes.c_void_p, ctypes.c_float
+    lib.rmsprop.argtypes = [p, p, p, ctypes.c_ssize_t, f, f, f, f]
+    lib.rmsprop.restype = None
+
+
+_LIBRARY = native_build.Library(SOURCE, FLAGS, "A3C_NATIVE", "rank 0 steps with torch's operations, slower", _declare)
 
 
 def native():
     """The compiled library, or None when it is disabled or cannot be built."""
-    global _lib, _tried
-    if not _tried:
-        _tried = True
-        if os.environ.get("A3C_NATIVE", "1") != "0":
-            try:
-                lib = native_build.load(SOURCE, FLAGS)
-                p, f = ctypes.c_void_p, ctypes.c_float
-                lib.rmsprop.argtypes = [p, p, p, ctypes.c_ssize_t, f, f, f, f]
-                lib.rmsprop.restype = None
-                _lib = lib
-            except OSError as e:
-                warnings.warn(
-                    f"rank 0 steps with torch's operations, slower: cannot build {SOURCE.name}: {e}", stacklevel=2
-                )
-    return _lib
+    return _LIBRARY.get()
 
 
 def _flat32(t: torch.Tensor) -> bool:

@@ -10,9 +10,7 @@ pygame.gfxdraw itself, which is slower and gives the same pixels.
 from __future__ import annotations
 
 import ctypes
-import os
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,31 +24,25 @@ _FLAGS = ["-O3", "-fwrapv", "-fno-fast-math"]  # int overflow wraps; floats stay
 # Within this range no intermediate of SDL_gfx's integer arithmetic overflows, so nothing depends on how the
 # compiler that built pygame treated overflow. CarRacing's culled polygons stay within ~1,000 px of the window.
 SAFE_COORDINATE = 8192
-_lib = None
-_tried = False
 
 
-def native():
-    """The compiled library, or None when it is disabled or cannot be built (then pygame draws)."""
-    global _lib, _tried
-    if _tried:
-        return _lib
-    _tried = True
-    if os.environ.get("FASTCARRACING_NATIVE", "1") == "0":
-        return None
-    try:
-        lib = native_build.load(SOURCE, _FLAGS)
-    except OSError as e:
-        warnings.warn(f"FastCarRacing draws with pygame.gfxdraw, slower: cannot build {SOURCE.name}: {e}", stacklevel=2)
-        return None
+def _declare(lib) -> None:
     p, i = ctypes.c_void_p, ctypes.c_int
     lib.draw_polygons.argtypes = [p, i, i, i, p, p, p, p, i, i, p, i, ctypes.c_uint32]
     lib.cull.argtypes = [p, p, i, i, ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double, p]
     lib.copy_flipped.argtypes = [p, p, i, i]
     lib.copy_flipped.restype = None
     lib.draw_polygons.restype = lib.cull.restype = i
-    _lib = lib
-    return _lib
+
+
+_LIBRARY = native_build.Library(
+    SOURCE, _FLAGS, "FASTCARRACING_NATIVE", "FastCarRacing draws with pygame.gfxdraw, slower", _declare
+)
+
+
+def native():
+    """The compiled library, or None when it is disabled or cannot be built (then pygame draws)."""
+    return _LIBRARY.get()
 
 
 def supports(surface: pygame.Surface) -> bool:

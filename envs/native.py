@@ -15,6 +15,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 
@@ -59,3 +60,25 @@ def load(source: Path, flags: list[str]) -> ctypes.CDLL:
     if path is None:
         raise OSError("no C compiler found (set CC)")
     return ctypes.CDLL(str(path))
+
+
+class Library:
+    """A C source loaded once, on first use, unless `switch` is set to 0 in the environment; where it cannot
+    be built, a warning that starts with `fallback` (what runs instead) and then None for good."""
+
+    def __init__(self, source: Path, flags: list[str], switch: str, fallback: str, declare):
+        self.source, self.flags, self.switch, self.fallback, self.declare = source, flags, switch, fallback, declare
+        self.lib: ctypes.CDLL | None = None
+        self.tried = False
+
+    def get(self) -> ctypes.CDLL | None:
+        if not self.tried:
+            self.tried = True
+            if os.environ.get(self.switch, "1") != "0":
+                try:
+                    lib = load(self.source, self.flags)
+                    self.declare(lib)  # ctypes signatures
+                    self.lib = lib
+                except OSError as e:
+                    warnings.warn(f"{self.fallback}: cannot build {self.source.name}: {e}", stacklevel=3)
+        return self.lib

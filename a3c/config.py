@@ -105,6 +105,10 @@ class Config:
     activation: Literal["relu", "leaky_relu"] = "relu"
     """nonlinearity after every conv and dense layer; leaky_relu (slope 0.01 below 0) keeps a gradient where
     ReLU has none, so a unit pushed below 0 for every input can come back"""
+    norm: Literal["none", "layer"] = "none"
+    """layer: LayerNorm on the dense layer's pre-activations, so each observation's 256 inputs to the
+    nonlinearity have mean 0 and about half of them fire whatever one update did to the weights; none: plain
+    dense layer"""
 
     # Parallelism (rank 0)
     mode: Literal["async", "sync"] = "async"
@@ -190,7 +194,7 @@ class Config:
         return cls(**{**PREDATED, **data})
 
 
-PREDATED = {"activation": "relu", "update_clip": 0.0, "entropy_target": 0.0}
+PREDATED = {"activation": "relu", "norm": "none", "update_clip": 0.0, "entropy_target": 0.0}
 
 
 def flag(name: str) -> str:

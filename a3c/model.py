@@ -37,7 +37,8 @@ class ActorCritic(nn.Module):
     """Conv torso, one dense layer, a softmax policy head and a linear value head."""
 
     def __init__(
-        self, obs_shape: tuple[int, ...], n_actions: int, model: str = "a3c", hidden_size: int = 256, activation="relu"
+        self, obs_shape: tuple[int, ...], n_actions: int, model: str = "a3c", hidden_size: int = 256, activation="relu",
+        norm: str = "none",
     ):
         super().__init__()
         act = ACTIVATIONS[activation]
@@ -49,7 +50,10 @@ class ActorCritic(nn.Module):
         self.torso = nn.Sequential(*layers)
         with torch.no_grad():
             flat = self.torso(torch.zeros(1, *obs_shape)).shape[1]
-        self.dense = nn.Sequential(orthogonal(nn.Linear(flat, hidden_size), np.sqrt(2)), act())
+        dense = [orthogonal(nn.Linear(flat, hidden_size), np.sqrt(2))]
+        if norm == "layer":
+            dense.append(nn.LayerNorm(hidden_size))
+        self.dense = nn.Sequential(*dense, act())
         # Small policy weights start the policy near uniform, so early exploration is not biased.
         self.actor = orthogonal(nn.Linear(hidden_size, n_actions), 0.01)
         self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
@@ -71,7 +75,7 @@ class ActorCritic(nn.Module):
 
 
 def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic:
-    return ActorCritic(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation)
+    return ActorCritic(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm)
 
 
 def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray) -> None:

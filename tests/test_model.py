@@ -6,7 +6,7 @@ import torch
 
 from a3c.config import Config
 from a3c.master import flat_optimizer_state, make_optimizer, rmsprop_step
-from a3c.model import ActorCritic, flatten_parameters, num_parameters
+from a3c.model import ActorCritic, flatten_parameters, num_parameters, units_fired
 
 
 def test_a3c_network_shape():
@@ -168,8 +168,25 @@ def test_leaky_relu_passes_a_gradient_where_relu_passes_none():
 
 def test_configs_saved_before_the_activation_option_were_relu():
     saved = Config(lr=1e-3).to_dict()
-    del saved["activation"]
-    assert Config.from_dict(saved).activation == "relu"
+    del saved["activation"], saved["norm"]
+    loaded = Config.from_dict(saved)
+    assert (loaded.activation, loaded.norm) == ("relu", "none")
+
+
+def test_layer_norm_keeps_half_the_dense_units_firing_when_every_pre_activation_is_negative():
+    """Dense weights 0 and biases -1000 + 0, 1, ..., 255: every pre-activation is negative for every
+    observation, so no plain ReLU unit fires. LayerNorm (gain 1, shift 0 at the start) subtracts their mean
+    -1000 + 127.5, which leaves units 128..255 positive: exactly 128 fire."""
+    fired = {}
+    for norm in ("none", "layer"):
+        model = ActorCritic((4, 48, 48), 4, hidden_size=256, norm=norm)
+        with torch.no_grad():
+            model.dense[0].weight.zero_()
+            model.dense[0].bias.copy_(torch.arange(256.0) - 1000.0)
+        h = model.dense(model.torso(torch.randint(0, 256, (3, 4, 48, 48), dtype=torch.uint8).float() / 255))
+        fired[norm] = (h > 0).sum(1).tolist()
+    assert fired == {"none": [0, 0, 0], "layer": [128, 128, 128]}
+    assert torch.equal(units_fired(h), torch.arange(256) >= 128)
 
 
 @pytest.mark.parametrize("compiled", [True, False])

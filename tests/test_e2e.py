@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -45,6 +46,9 @@ def test_train_then_evaluate(mpirun, tmp_path):
     assert "losses/grad_norm_hist" in events.Tags()["histograms"]
     steps = [e.step for e in events.Scalars("charts/episodic_return")]
     assert steps == sorted(steps) and steps[-1] <= state["global_step"]
+    documented = (Path(__file__).parents[1] / "docs" / "monitoring.md").read_text()
+    written = set(events.Tags()["scalars"]) | set(events.Tags()["histograms"])
+    assert not {tag for tag in written if f"`{tag}`" not in documented}, "tags missing from docs/monitoring.md"
 
     out, video = tmp_path / "eval.json", tmp_path / "video"
     args = f"{run_dir / 'checkpoints' / 'last.pt'} --episodes 2 --json {out} --video {video} --video-episodes 1"

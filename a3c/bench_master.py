@@ -23,22 +23,29 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 def parts(master, repeats: int = 200) -> dict:
     """Milliseconds of each step of one apply, timed alone on rank 0's real buffers."""
-    from a3c import fused
-    from a3c.master import rmsprop_step
+    import torch
 
-    grad, grad_t = master.inbox[0].payload, master.inbox_grads[0]
-    grad[:] = 1e-6
+    from a3c import fused
+    from a3c.optim import RMSpropTF
+
+    link, grad_t = master.links[0], master.link_grads[0]
+    link.inbox.payload[:] = 1e-6
     timings: dict = {"compiled_step": fused.native() is not None}
+    # the same step with torch's vector operations (what runs without a C compiler), and with torch's own
+    # RMSprop.step, which also allocates a new sqrt tensor every step; each on a copy of the parameters
+    cfg = master.cfg
+    ops_param, torch_param = master.flat.clone(), master.flat.clone()
+    ops = RMSpropTF([ops_param], lr=1e-9, alpha=cfg.rmsprop_alpha, eps=cfg.optim_eps, compiled=False)
+    theirs = torch.optim.RMSprop([torch_param], lr=1e-9, alpha=cfg.rmsprop_alpha, eps=cfg.optim_eps)
+    ops_param.grad = torch_param.grad = grad_t
     steps = {
-        "check_ms": lambda: master.finite(grad),
-        "optimizer_step_ms": lambda: master.step(master.inbox_grads[0], 1e-9),  # tiny lr: weights stay put
-        "copy_params_ms": lambda: master.outbox[0].payload.__setitem__(slice(None), master.params),
-        # the same step with torch's vector operations (what runs without a C compiler), and with torch's own
-        # RMSprop.step, which also allocates a new sqrt tensor every step
-        "torch_ops_step_ms": lambda: rmsprop_step(master.optimizer, master.flat, grad_t, 1e-9, master.scratch, False),
-        "torch_optimizer_step_ms": lambda: torch_step(master),
+        "check_ms": lambda: master.finite(0),
+        "optimizer_step_ms": lambda: master.step(grad_t, 1e-9),  # tiny lr: weights stay put
+        "copy_params_ms": lambda: link.outbox.payload.__setitem__(slice(None), master.params),
+        "torch_ops_step_ms": ops.step,
+        "torch_optimizer_step_ms": theirs.step,
     }
-    if master.cfg.optimizer != "rmsprop":
+    if cfg.optimizer != "rmsprop":
         del steps["torch_ops_step_ms"]
     for name, fn in steps.items():
         fn()
@@ -46,13 +53,8 @@ def parts(master, repeats: int = 200) -> dict:
         for _ in range(repeats):
             fn()
         timings[name] = 1000 * (time.perf_counter() - start) / repeats
-    master.updates = 0
+    master.counters.updates = 0
     return timings
-
-
-def torch_step(master) -> None:
-    master.flat.grad = master.inbox_grads[0]
-    master.optimizer.step()
 
 
 def synthetic_worker(world, n_params: int, poll: float) -> None:

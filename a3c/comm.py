@@ -46,6 +46,11 @@ CMD_TRAIN, CMD_STOP = 0, 1
 # G_STATUS: a gradient, or a worker whose env keeps failing (no gradient; it waits to be told to stop)
 STATUS_OK, STATUS_FAILED = 0, 1
 
+# After a stop, how long rank 0 waits for the workers to report in before it leaves them. A worker waits
+# STOP_GRACE + WORKER_EXTRA for rank 0's word, so that an answer sent at the end of rank 0's grace still lands.
+STOP_GRACE = 8.0
+WORKER_EXTRA = 2.0
+
 
 class Message:
     """A header plus payload in one float32 buffer, with the header's int32 view."""
@@ -95,6 +100,38 @@ class GradientMessage(Message):
 class ParamsMessage(Message):
     def __init__(self, n_params: int):
         super().__init__(PARAMS_HEADER, n_params)
+
+
+class WorkerLink:
+    """Rank 0's side of one worker: its rank, the buffer its gradients land in, the buffer its parameters go
+    out from, and the send still in flight from that buffer."""
+
+    def __init__(self, world: MPI.Comm, rank: int, n_params: int):
+        self.world, self.rank = world, rank
+        self.inbox, self.outbox = GradientMessage(n_params), ParamsMessage(n_params)
+        self.sending = MPI.REQUEST_NULL
+
+    def listen(self) -> MPI.Request:
+        return self.world.Irecv(self.inbox.buf, source=self.rank, tag=TAG_GRAD)
+
+    def reply(self, version: int, command: int, params: np.ndarray, poll: float, give_up=None) -> None:
+        """Send `params`, tagged with their version, once the previous send is done with the buffer."""
+        wait(self.sending, poll, give_up=give_up)
+        self.outbox.ints[P_VERSION], self.outbox.ints[P_COMMAND] = version, command
+        self.outbox.payload[:] = params
+        self.sending = self.world.Isend(self.outbox.buf, dest=self.rank, tag=TAG_PARAMS)
+
+    def version(self) -> int:
+        """The parameter version the waiting gradient was computed on."""
+        return int(self.inbox.ints[G_VERSION])
+
+    def check(self, status: MPI.Status) -> None:
+        if received_floats(status) != len(self.inbox.buf):
+            raise RuntimeError(f"rank {self.rank} sent {received_floats(status)} floats, not {len(self.inbox.buf)}")
+
+    def failed(self) -> bool:
+        """The worker's env kept failing: its message carries no gradient."""
+        return int(self.inbox.ints[G_STATUS]) == STATUS_FAILED
 
 
 def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None, give_up=None) -> bool:

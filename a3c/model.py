@@ -37,7 +37,12 @@ class ActorCritic(nn.Module):
     """Conv torso, one dense layer, a softmax policy head and a linear value head."""
 
     def __init__(
-        self, obs_shape: tuple[int, ...], n_actions: int, model: str = "a3c", hidden_size: int = 256, activation="relu",
+        self,
+        obs_shape: tuple[int, ...],
+        n_actions: int,
+        model: str = "a3c",
+        hidden_size: int = 256,
+        activation="relu",
         norm: str = "none",
     ):
         super().__init__()

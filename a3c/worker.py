@@ -244,7 +244,7 @@ class Rollout:
 # Consecutive env failures a worker rides out by rebuilding its env before it gives up.
 MAX_ENV_FAILURES = 3
 # After a stop signal, how long a worker waits for rank 0's word before it leaves on its own.
-STOP_GRACE = 10.0
+STOP_GRACE = comm.STOP_GRACE + comm.WORKER_EXTRA
 
 
 def injected_faults(rank: int) -> dict[str, int]:

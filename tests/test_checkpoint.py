@@ -9,8 +9,8 @@ import torch
 from a3c import checkpoint
 from a3c.checkpoint import CheckpointError
 from a3c.config import Config
-from a3c.master import make_optimizer
 from a3c.model import ActorCritic
+from a3c.optim import make_optimizer
 
 
 def make_state(cfg=None, n_actions=4, seed=0):

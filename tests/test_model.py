@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from a3c.config import Config
-from a3c.master import flat_optimizer_state, make_optimizer, rmsprop_step
 from a3c.model import ActorCritic, flatten_parameters, num_parameters, units_fired
+from a3c.optim import RMSpropTF, flat_state, make_optimizer, set_lr
 
 
 def test_a3c_network_shape():
@@ -81,33 +81,57 @@ def test_one_flat_optimizer_tensor_steps_like_one_per_parameter(name):
     vector = torch.nn.utils.parameters_to_vector(per_tensor.parameters()).detach()
     assert torch.allclose(flat, vector, rtol=0, atol=1e-7)
 
-    converted = flat_optimizer_state(per_opt.state_dict())
+    converted = flat_state(per_opt.state_dict())
     assert len(converted["param_groups"][0]["params"]) == 1
     reloaded = make_optimizer(cfg, [flat])
-    reloaded.load_state_dict(converted)
+    reloaded.load_state_dict(per_opt.state_dict())  # converts by itself
     step_both([per_opt, reloaded], 99)
     vector = torch.nn.utils.parameters_to_vector(per_tensor.parameters()).detach()
     assert torch.allclose(flat, vector, rtol=0, atol=1e-7)
     state = reloaded.state_dict()
-    assert flat_optimizer_state(state) is state  # a flat state passes through untouched
+    assert flat_state(state) is state  # a flat state passes through untouched
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_loaded_optimizer_state_keeps_the_options_given_now(compiled):
+    """An --optim-eps given with --resume must be the eps that steps. Saved: eps 1e-5 and a square average of
+    4. Loaded into eps 0.1, a gradient of 2 gives s = 0.99 * 4 + 0.01 * 4 = 4 and a step of
+    lr * 2 / (sqrt(4) + 0.1) = 0.952381 lr, where the saved eps would give 0.999995 lr."""
+    saved_param = torch.zeros(2)
+    saved = RMSpropTF([saved_param], lr=1e-3, alpha=0.99, eps=1e-5)
+    saved.square_avg(saved_param).fill_(4.0)
+    param = torch.zeros(2)
+    optimizer = RMSpropTF([param], lr=1.0, alpha=0.99, eps=0.1, compiled=compiled)
+    optimizer.load_state_dict(saved.state_dict())
+    assert optimizer.param_groups[0]["eps"] == 0.1 and optimizer.param_groups[0]["lr"] == 1.0
+    param.grad = torch.tensor([2.0, -2.0])
+    optimizer.step()
+    assert param.tolist() == pytest.approx([-2 / 2.1, 2 / 2.1], rel=1e-6)
+
+
+def torch_rmsprop_from_one(param: torch.Tensor, cfg: Config) -> torch.optim.RMSprop:
+    """torch's own RMSprop with its square average started at 1 (it fills only an empty state)."""
+    optimizer = torch.optim.RMSprop([param], lr=cfg.lr, alpha=cfg.rmsprop_alpha, eps=cfg.optim_eps)
+    optimizer.state[param] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(param)}
+    return optimizer
 
 
 def test_rank0_rmsprop_without_the_compiled_step_is_torch_rmsprop_bit_for_bit():
     """Where a3c/fused.c cannot be built, rank 0 steps with torch's operations and one reused buffer for the
-    square root; the result must be torch's RMSprop.step, exactly."""
+    square root; the result must be torch's RMSprop.step from the TF-style start, exactly."""
     cfg = Config(lr=1e-3)
     g = torch.Generator().manual_seed(1)
     mine = torch.randn(5000, generator=g)
     theirs = mine.clone()
-    mine_opt, theirs_opt = make_optimizer(cfg, [mine]), make_optimizer(cfg, [theirs])
-    scratch = torch.empty_like(mine)
+    mine_opt = RMSpropTF([mine], lr=cfg.lr, alpha=cfg.rmsprop_alpha, eps=cfg.optim_eps, compiled=False)
+    theirs_opt = torch_rmsprop_from_one(theirs, cfg)
     for lr in (1e-3, 5e-4, 1e-4):
         grad = torch.randn(5000, generator=g) * 10
-        theirs.grad = grad.clone()
-        for group in theirs_opt.param_groups:
-            group["lr"] = lr
+        mine.grad, theirs.grad = grad, grad.clone()
+        set_lr(mine_opt, lr)
+        set_lr(theirs_opt, lr)
         theirs_opt.step()
-        rmsprop_step(mine_opt, mine, grad, lr, scratch, compiled=False)
+        mine_opt.step()
         assert torch.equal(mine, theirs)
     assert torch.equal(mine_opt.state[mine]["square_avg"], theirs_opt.state[theirs]["square_avg"])
     assert float(mine_opt.state[mine]["step"]) == float(theirs_opt.state[theirs]["step"]) == 3
@@ -129,18 +153,19 @@ def test_compiled_rmsprop_step_is_the_float32_formula_exactly_and_torch_to_one_u
     torch_ref = mine.clone()
     w = mine.numpy().copy()
     s = np.ones(n, np.float32)
-    mine_opt, torch_opt = make_optimizer(cfg, [mine]), make_optimizer(cfg, [torch_ref])
+    mine_opt, torch_opt = make_optimizer(cfg, [mine]), torch_rmsprop_from_one(torch_ref, cfg)
     alpha, one_minus, eps = np.float32(cfg.rmsprop_alpha), np.float32(1 - cfg.rmsprop_alpha), np.float32(cfg.optim_eps)
     for lr in (1e-3, 5e-4, 1e-4):
         grad = torch.randn(n, generator=g) * 10
         grad[::7] *= 1e-4  # small and large squares both
-        rmsprop_step(mine_opt, mine, grad, lr, torch.empty_like(mine))
+        mine.grad = grad
+        set_lr(mine_opt, lr)
+        mine_opt.step()
         gn = grad.numpy()
         s = s * alpha + one_minus * gn * gn
         w = w + np.float32(-lr) * gn / (np.sqrt(s) + eps)
         torch_ref.grad = grad.clone()
-        for group in torch_opt.param_groups:
-            group["lr"] = lr
+        set_lr(torch_opt, lr)
         torch_opt.step()
         assert np.array_equal(mine.numpy(), w)
         assert np.array_equal(mine_opt.state[mine]["square_avg"].numpy(), s)
@@ -194,12 +219,11 @@ def test_update_clip_bounds_a_surprise_step_and_leaves_ordinary_ones(compiled):
     """From the TF-style start (square average 1, alpha 0.99): a gradient of 5 gives s = 0.99 + 0.01 * 25 =
     1.24 and a step of 5 / sqrt(1.24) = 4.49 lr, which a clip of 2 bounds to 2 lr; a gradient of 0.5 gives
     s = 0.9925 and 0.5 / sqrt(0.9925) = 0.5019 lr, which it leaves."""
-    cfg = Config(lr=1e-3, update_clip=2.0)
     param = torch.zeros(3)
-    optimizer = make_optimizer(cfg, [param])
-    grad = torch.tensor([5.0, 0.5, -5.0])
-    clipped = rmsprop_step(optimizer, param, grad, 0.01, torch.empty(3), compiled=compiled, clip=2.0)
-    assert clipped == 2
+    optimizer = RMSpropTF([param], lr=0.01, alpha=0.99, eps=1e-5, clip=2.0, compiled=compiled)
+    param.grad = torch.tensor([5.0, 0.5, -5.0])
+    optimizer.step()
+    assert optimizer.clipped == 2
     expected = [-0.02, -0.01 * 0.5 / (0.9925**0.5 + 1e-5), 0.02]
     assert param.tolist() == pytest.approx(expected, rel=1e-6)
     assert optimizer.state[param]["square_avg"].tolist() == pytest.approx([1.24, 0.9925, 1.24], rel=1e-6)

@@ -254,10 +254,9 @@ def test_collapse_guard_rolls_back_to_best_and_gives_up_after_max_rollbacks(tmp_
     assert scalars(run_dir, "health/rollbacks")[-1][1] == rollbacks
 
 
-def test_after_a_rollback_a_new_best_needs_a_full_window(tmp_path):
-    """Rank 0's bookkeeping alone (no workers), fed made-up episodes. A fresh run takes a best from 10
-    episodes; once a rollback has emptied the window, a 10-episode peak is too noisy to be a best that the
-    full window will be judged against, so only a full window of episodes may set one."""
+def test_rank0_writes_best_pt_and_rolls_back_on_the_guards_word(tmp_path):
+    """Rank 0's bookkeeping alone (no workers), fed made-up episodes: the guard's verdicts become a best.pt
+    on disk, and a rollback that reloads it, empties the window and moves the parameter version on."""
     from mpi4py import MPI
 
     from a3c.comm import GradientMessage
@@ -267,26 +266,27 @@ def test_after_a_rollback_a_new_best_needs_a_full_window(tmp_path):
 
     cfg = Config(run_dir=str(tmp_path), return_window=20, collapse_drop=50.0, lr=1e-3).validate()
     master = Master(cfg, MPI.COMM_SELF, tmp_path, StopRequest())
-    master.segment_start = master.last_frame_time = time.monotonic()  # as run() would set them
-    master.first_gradient = None
     msg = GradientMessage(master.params.size)
 
     def episodes(ret: float, count: int) -> None:
         for _ in range(count):
-            msg.write_header(master.updates, 25, 100, 0.0, 0.0, 1.0, 1.0, episodes=[(ret, 1000)])
+            msg.write_header(master.counters.updates, 25, 100, 0.0, 0.0, 1.0, 1.0, episodes=[(ret, 1000)])
             master.account(msg, lag=0)
 
     episodes(100.0, 10)
-    assert master.best_return == 100.0 and (tmp_path / "checkpoints" / "best.pt").exists()
-    for _ in range(20):  # zeros until the full window's mean is 50 below the best
-        episodes(0.0, 1)
-        if master.rollbacks:
-            break
-    assert master.rollbacks == 1 and len(master.monitor.returns) == 0
-    episodes(400.0, 19)
-    assert master.best_return == 100.0  # 19 episodes of 400 are not yet a best
-    episodes(400.0, 1)
-    assert master.best_return == 400.0
+    best = checkpoint.load(tmp_path / "checkpoints" / "best.pt")
+    assert best["best_return"] == 100.0 and best["episodes"] == 10
+    master.params[:] = 0.0  # what the collapse did to the weights
+    episodes(0.0, 10)  # the full window's mean is now 50: exactly the drop, not more
+    assert master.guard.rollbacks == 0
+    episodes(0.0, 1)
+    assert master.guard.rollbacks == 1 and len(master.monitor.returns) == 0
+    assert torch.equal(
+        torch.from_numpy(master.params.copy()), torch.cat([v.reshape(-1) for v in best["model"].values()])
+    )
+    assert master.counters.rollback_version == master.counters.updates == 1
+    episodes(400.0, 20)
+    assert master.guard.best_return == 400.0
     master.monitor.close()
 
 

@@ -31,10 +31,13 @@ a3c_python() {
     echo "$venv/bin/python"
 }
 
+# mpi_env: export what every mpirun of this project needs (a3c/mpi.env, which says why each is there).
 mpi_env() {
-    # Open MPI refuses root without these, and more ranks than cores without oversubscription.
-    export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMP_NUM_THREADS=1
-    export OMPI_MCA_rmaps_base_oversubscribe=1 PRTE_MCA_rmaps_default_mapping_policy=:oversubscribe
+    local line
+    while IFS= read -r line || [ -n "$line" ]; do
+        case "$line" in '' | '#'*) continue ;; esac
+        export "${line?}"
+    done < "$A3C_ROOT/a3c/mpi.env"
 }
 
 # tcp_env HOSTFILE: point-to-point messages over TCP only. The ob1 layer is the one that honours the btl list
@@ -126,7 +129,7 @@ main() {
     local restarts=0
     while true; do
         run_job "$mpirun" -n "$nprocs" ${hostfile:+--hostfile "$hostfile"} \
-            -x OMP_NUM_THREADS -x PYTHONUNBUFFERED=1 -x SDL_NO_SIGNAL_HANDLERS=1 \
+            -x OMP_NUM_THREADS -x PYTHONUNBUFFERED=1 -x SDL_NO_SIGNAL_HANDLERS \
             "$py" -m mpi4py -m a3c.train --run-dir "$run_dir" "${args[@]+"${args[@]}"}" "${resume[@]+"${resume[@]}"}"
         if [ -n "$job_signal" ]; then
             case "$job_signal" in INT) exit 130 ;; TERM) exit 143 ;; *) exit 129 ;; esac

@@ -2,7 +2,7 @@
 
 The step is about two thirds of rank 0's time per gradient with torch's operations (runs/baseline/
 bench_master_2core.txt); one pass over memory instead of five is what moves the worker count at which rank 0
-saturates. `A3C_NATIVE=0` turns it off, and so does a machine without a C compiler (with a warning).
+saturates. `A3C_NATIVE_STEP=0` turns it off, and so does a machine without a C compiler (with a warning).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from envs import native as native_build
+from a3c import native as native_build
 
 SOURCE = Path(__file__).with_name("fused.c")
 # No FMA contraction and no fast-math: each operation rounds where torch's does. -fno-math-errno only lets
@@ -26,7 +26,9 @@ def _declare(lib) -> None:
     lib.rmsprop.restype = ctypes.c_ssize_t
 
 
-_LIBRARY = native_build.Library(SOURCE, FLAGS, "A3C_NATIVE", "rank 0 steps with torch's operations, slower", _declare)
+_LIBRARY = native_build.Library(
+    SOURCE, FLAGS, "STEP", "rank 0 steps with torch's operations, slower", _declare, old_switch="A3C_NATIVE"
+)
 
 
 def native():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from collections import deque
 from pathlib import Path
@@ -40,6 +42,7 @@ class Monitor:
         (tensorboard's purge_step), so no step appears twice or goes back."""
         self.cfg = cfg
         self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=start_step if resumed else None)
+        self.status_path = run_dir / "status.json"
         # hparams are written at step 0: after a resume past it, tensorboard would read them as a restart
         if not start_step:
             self.writer.add_text("hyperparameters", hparams_markdown(cfg))
@@ -97,6 +100,7 @@ class Monitor:
         w.flush()  # so `tensorboard --logdir runs` shows the run as it goes, not two minutes late
         self.last_time, self.last_frames = now, step
         self.console(step, fps, updates, episodes, best, now)
+        self.status(step, fps, updates, episodes, best)
 
     def console(self, step: int, fps: float, updates: int, episodes: int, best: float, now: float) -> None:
         total = self.cfg.total_steps
@@ -109,6 +113,21 @@ class Monitor:
         )
         # One plain line per interval: mpirun forwards output through a pty, and "\r" would garble log files.
         print(line, flush=True)
+
+    def status(self, step: int, fps: float, updates: int, episodes: int, best: float) -> None:
+        """The console line's figures as JSON, replaced at every log point, for scripts that watch a run."""
+        mean = self.mean_return()
+        state = {
+            "global_step": step, "total_steps": self.cfg.total_steps, "fps": fps, "updates": updates,
+            "episodes": episodes, "mean_return": mean if np.isfinite(mean) else None,
+            "best_return": best if np.isfinite(best) else None, "time": time.time(),
+        }  # fmt: skip
+        tmp = self.status_path.with_name(f".{self.status_path.name}.tmp")
+        try:
+            tmp.write_text(json.dumps(state) + "\n")
+            os.replace(tmp, self.status_path)
+        except OSError:
+            pass  # a full disk: the checkpoint's failure is the one reported
 
     def note(self, tag: str, text: str, step: int) -> None:
         self.writer.add_text(tag, text, step)

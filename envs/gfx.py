@@ -3,7 +3,7 @@
 Per polygon, pygame.gfxdraw costs a Python call into SDL_gfx for the outline and another for the fill, and
 SDL_gfx locks the surface, converts the colour and clips every anti-aliased pixel one function call at a time.
 `gfx.c` does the same arithmetic for all of a frame's polygons in one call. It is compiled on first use
-(envs/native.py); where there is no C compiler, or `FASTCARRACING_NATIVE=0` is set, `draw_polygons` uses
+(a3c/native.py); where there is no C compiler, or `A3C_NATIVE_GFX=0` is set, `draw_polygons` uses
 pygame.gfxdraw itself, which is slower and gives the same pixels.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 import pygame
 from pygame import gfxdraw
 
-from envs import native as native_build
+from a3c import native as native_build
 
 SOURCE = Path(__file__).with_name("gfx.c")
 _FLAGS = ["-O3", "-fwrapv", "-fno-fast-math"]  # int overflow wraps; floats stay IEEE
@@ -36,7 +36,12 @@ def _declare(lib) -> None:
 
 
 _LIBRARY = native_build.Library(
-    SOURCE, _FLAGS, "FASTCARRACING_NATIVE", "FastCarRacing draws with pygame.gfxdraw, slower", _declare
+    SOURCE,
+    _FLAGS,
+    "GFX",
+    "FastCarRacing draws with pygame.gfxdraw, slower",
+    _declare,
+    old_switch="FASTCARRACING_NATIVE",
 )
 
 

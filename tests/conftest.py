@@ -5,22 +5,15 @@ from pathlib import Path
 
 import pytest
 
+from a3c.mpienv import mpi_environment
+
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 
 def mpi_env() -> dict:
-    env = dict(os.environ)
-    env.update(
-        OMPI_ALLOW_RUN_AS_ROOT="1",
-        OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-        OMPI_MCA_rmaps_base_oversubscribe="1",
-        PRTE_MCA_rmaps_default_mapping_policy=":oversubscribe",
-        OMP_NUM_THREADS="1",
-        PYTHONPATH=str(ROOT),
-    )
-    return env
+    return mpi_environment(PYTHONPATH=str(ROOT))
 
 
 def mpirun_cmd(n: int, *args: str) -> list[str]:

@@ -9,7 +9,7 @@ from conftest import ROOT, mpi_env
 
 def test_side_by_side_trains_and_scores_both(tmp_path):
     out = tmp_path / "bench"
-    cmd = [sys.executable, "-m", "a3c.bench_sb3", "--minutes", "0.5", "--episodes", "1", "--cores", "2"]
+    cmd = [sys.executable, "-m", "a3c.bench.sb3", "--minutes", "0.5", "--episodes", "1", "--cores", "2"]
     result = subprocess.run(
         [*cmd, "--out", str(out)], cwd=ROOT, env=mpi_env(), capture_output=True, text=True, timeout=600, check=False
     )

@@ -9,7 +9,7 @@ from conftest import ROOT, mpi_env
 
 def test_scaling_benchmark_runs_and_reports(tmp_path):
     out = tmp_path / "scaling"
-    cmd = [sys.executable, "-m", "a3c.bench_scaling", "--workers", "1", "2", "--seconds", "4", "--gradients", "200"]
+    cmd = [sys.executable, "-m", "a3c.bench.scaling", "--workers", "1", "2", "--seconds", "4", "--gradients", "200"]
     result = subprocess.run(
         [*cmd, "--out", str(out)], cwd=ROOT, env=mpi_env(), capture_output=True, text=True, timeout=600, check=False
     )
@@ -25,5 +25,5 @@ def test_scaling_benchmark_runs_and_reports(tmp_path):
     assert two["lag_mean"] > 0
     rank0 = data["rank0_alone"]
     assert rank0["gradients"] >= 200 and 0 < rank0["ms_per_gradient"] < 100
-    assert data["saturation_workers"] == data["rank0_capacity_gradients_per_s"] / data["worker_gradients_per_s"]
-    assert "saturates at about" in result.stdout and "efficiency" in result.stdout
+    assert f"saturates at about {data['saturation_workers']:,.0f} workers" in result.stdout
+    assert "efficiency" in result.stdout

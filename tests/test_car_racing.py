@@ -133,7 +133,7 @@ def test_numpy_projection_is_bit_identical_to_pygame_rotation():
 
 
 def test_pure_python_drawing_is_identical_too(monkeypatch):
-    """Without a C compiler (or with FASTCARRACING_NATIVE=0) FastCarRacing draws with pygame: same bytes."""
+    """Without a C compiler (or with A3C_NATIVE_GFX=0) FastCarRacing draws with pygame: same bytes."""
     from envs import gfx
 
     monkeypatch.setattr(gfx, "native", lambda: None)

@@ -61,7 +61,7 @@ def test_train_then_evaluate(mpirun, tmp_path):
     assert "± " in result.stdout
     assert len(list(video.glob("*.mp4"))) == 1
 
-    cmd = [sys.executable, "-m", "a3c.plot", str(run_dir), "--window", "2", "--eval", str(out)]
+    cmd = [sys.executable, "-m", "a3c.tools.plot", str(run_dir), "--window", "2", "--eval", str(out)]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0, result.stderr
     assert (run_dir / "curve.png").stat().st_size > 0 and out.with_suffix(".png").stat().st_size > 0

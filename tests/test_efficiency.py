@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from a3c.efficiency import drop_after, efficiency, frames_to
+from a3c.tools.efficiency import drop_after, efficiency, frames_to
 
 
 def test_frames_to_a_target_needs_a_full_window():

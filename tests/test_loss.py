@@ -18,14 +18,20 @@ def test_loss_value_and_gradient_by_hand():
     loss, policy_loss, value_loss, entropy = a3c_loss(logits, values, actions, returns, value_coef, entropy_coef)
     loss.backward()
 
+    # By hand: both advantages are R - V = 1. Row 0 is uniform, so log p(a=0) = -log 2 and its entropy is
+    # log 2. Row 1 has p = (e, 1/e) / (e + 1/e), so p(a=1) = 1 / (1 + e^2), and its entropy is
+    # log(e + 1/e) - tanh(1) (the logits' mean under p is tanh 1).
+    log_p1 = -math.log1p(math.e**2)
+    policy = (math.log(2) - log_p1) / 2  # -mean(A log p)
+    ent = (math.log(2) + math.log(math.e + 1 / math.e) - math.tanh(1.0)) / 2
+    assert float(policy_loss) == pytest.approx(policy, rel=1e-12)  # (0.693147 + 2.126928) / 2 = 1.410038
+    assert float(value_loss) == pytest.approx(1.0, rel=1e-12)
+    assert float(entropy) == pytest.approx(ent, rel=1e-12)  # (0.693147 + 0.365334) / 2 = 0.529241
+    assert float(loss) == pytest.approx(policy + 0.5 * 1.0 - 0.01 * ent, rel=1e-12)
+
     p = torch.softmax(logits.detach(), -1)
-    adv = returns - values.detach()  # [1, 1]
-    logp = torch.log(p[[0, 1], actions])
-    assert torch.isclose(policy_loss, -(logp * adv).mean())
-    assert torch.isclose(value_loss, (adv**2).mean())
+    adv = returns - values.detach()
     ent = -(p * p.log()).sum(-1)
-    assert torch.isclose(entropy, ent.mean())
-    assert torch.isclose(loss, policy_loss + value_coef * value_loss - entropy_coef * entropy)
 
     # d/dV of value_coef * mean((R - V)^2) = -2 * value_coef * (R - V) / T; the policy term adds nothing,
     # because the advantage is held constant.

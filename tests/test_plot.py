@@ -1,8 +1,8 @@
-"""The collapse finder behind `a3c.plot --dips` and the table behind comparing runs, on made-up curves."""
+"""The collapse finder behind `a3c.tools.plot --dips` and the table behind comparing runs, on made-up curves."""
 
 import numpy as np
 
-from a3c.plot import dips
+from a3c.tools.plot import dips
 
 
 def test_dips_finds_each_fall_its_bottom_and_its_recovery():
@@ -22,7 +22,7 @@ def test_dips_finds_each_fall_its_bottom_and_its_recovery():
 def test_compare_table_reads_each_run_at_the_same_frames():
     """Runs are compared where they all are: the moving average as it stood at a frame count, and the mean
     of every return up to the frames the shortest run reached."""
-    from a3c.plot import compare_table
+    from a3c.tools.plot import compare_table
 
     frames = np.arange(1, 11) * 1000.0  # an episode every 1,000 frames
     curves = {
@@ -42,7 +42,7 @@ def test_compare_table_reads_each_run_at_the_same_frames():
 def test_trace_lists_each_log_point_with_the_episodes_since_the_previous_one(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
-    from a3c.plot import trace
+    from a3c.tools.plot import trace
 
     writer = SummaryWriter(log_dir=str(tmp_path))
     for step, entropy in ((1000, 1.2), (2000, 0.5), (3000, 0.06)):
@@ -59,7 +59,7 @@ def test_trace_lists_each_log_point_with_the_episodes_since_the_previous_one(tmp
 def test_dips_prints_a_fall_that_never_came_back(tmp_path, capsys):
     from torch.utils.tensorboard import SummaryWriter
 
-    from a3c.plot import main
+    from a3c.tools.plot import main
 
     writer = SummaryWriter(log_dir=str(tmp_path))
     for i, ret in enumerate([100.0] * 5 + [0.0] * 5):

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import re
 import signal
 import subprocess
 import sys
@@ -38,9 +37,10 @@ def default_signals() -> None:
 
 
 class Job:
-    """A training job in the background, its output collected line by line."""
+    """A training job in the background in run_dir, its output collected line by line."""
 
-    def __init__(self, cmd: list[str], env: dict | None = None, **popen):
+    def __init__(self, cmd: list[str], run_dir, env: dict | None = None, **popen):
+        self.run_dir, self.started = Path(run_dir), time.time()
         self.lines: list[str] = []
         popen.setdefault("preexec_fn", default_signals)
         self.proc = subprocess.Popen(
@@ -58,8 +58,12 @@ class Job:
         return "".join(self.lines)
 
     def frames(self) -> int:
-        seen = [int(m.group(1).replace(",", "")) for m in re.finditer(r"frames ([\d,]+)/", self.output)]
-        return max(seen, default=0)
+        """Frames trained, from the run's status.json as this job last wrote it (0 before it has)."""
+        try:
+            status = json.loads((self.run_dir / "status.json").read_text())
+        except (OSError, ValueError):
+            return 0
+        return status["global_step"] if status["time"] >= self.started else 0
 
     def wait_for_frames(self, n: int, timeout: float = 120) -> None:
         deadline = time.monotonic() + timeout
@@ -81,7 +85,7 @@ def launcher_env() -> dict:
 
 
 def train(run_dir, *args, env=None) -> Job:
-    return Job(mpirun_cmd(3, "-m", "a3c.train", "--run-dir", str(run_dir), *FAST, *args), env=env)
+    return Job(mpirun_cmd(3, "-m", "a3c.train", "--run-dir", str(run_dir), *FAST, *args), run_dir, env=env)
 
 
 def ranks_of(run_dir) -> list[int]:
@@ -127,7 +131,7 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
     step = stopped["global_step"]
     assert 1000 <= step < 4000 and step % 100 == 0
 
-    second = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(split), "--log-interval", "0.5"))
+    second = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(split), "--log-interval", "0.5"), split)
     assert second.wait() == 0, second.output[-3000:]
     resumed = summary(split)
     # global_step carries on from the checkpoint, the first parameters sent are the saved ones ...
@@ -138,7 +142,11 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
     assert resumed["global_step"] == summary(whole)["global_step"] == 4000
     saved = json.loads((split / "config.json").read_text())
     assert saved["config"]["total_steps"] == 4000 and saved["resumes"][0]["global_step"] == step
-    assert cfg.lr_schedule == "linear"  # the lr picks up at the checkpoint's frame, not at the start
+    # The linear lr picks up at the checkpoint's frame, not at the start: at every logged frame f of both
+    # parts it is lr * (1 - f / 4000), as in one uninterrupted run.
+    logged = scalars(split, "charts/learning_rate")
+    assert any(f > step for f, _ in logged)
+    assert cfg.lr == 1e-3 and all(value == pytest.approx(1e-3 * (1 - f / 4000), rel=1e-6) for f, value in logged)
 
     # Tensorboard sees one curve: the points the first part logged past its checkpoint are purged.
     fps = scalars(split, "charts/fps")
@@ -151,7 +159,9 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
 def test_mpirun_sh_stops_in_order_on_ctrl_c_and_term(tmp_path, sig, code):
     run_dir = tmp_path / "run"
     job = Job(
-        [str(ROOT / "mpirun.sh"), "--run-dir", str(run_dir), "--total-steps", "200000", *FAST], env=launcher_env()
+        [str(ROOT / "mpirun.sh"), "--run-dir", str(run_dir), "--total-steps", "200000", *FAST],
+        run_dir,
+        env=launcher_env(),
     )
     job.wait_for_frames(1000)
     sent = time.monotonic()
@@ -192,7 +202,7 @@ def test_kill_9_of_any_rank_at_any_moment_leaves_a_loadable_checkpoint(tmp_path)
         assert time.monotonic() - killed < 15
         assert leftovers(run_dir) == []
         step = checkpoint.load(run_dir / "checkpoints" / "last.pt")["global_step"]
-        job = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--checkpoint-interval", "0.2"))
+        job = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--checkpoint-interval", "0.2"), run_dir)
     assert job.wait() == 0, job.output[-3000:]
     assert summary(run_dir)["global_step"] == 6000
     assert not list((run_dir / "checkpoints").glob(".*.tmp*"))  # a killed writer's temp file is cleaned up
@@ -201,7 +211,7 @@ def test_kill_9_of_any_rank_at_any_moment_leaves_a_loadable_checkpoint(tmp_path)
 def test_max_restarts_rides_through_a_crash(tmp_path):
     run_dir = tmp_path / "run"
     cmd = [str(ROOT / "mpirun.sh"), "--max-restarts", "1", "--run-dir", str(run_dir), "--total-steps", "4000", *FAST]
-    job = Job(cmd, env=launcher_env())
+    job = Job(cmd, run_dir, env=launcher_env())
     job.wait_for_frames(1000)
     os.kill(ranks_of(run_dir)[-1], signal.SIGKILL)
     assert job.wait() == 0, job.output[-3000:]
@@ -339,7 +349,7 @@ def test_resume_refuses_another_network(tmp_path):
     other = tmp_path / "other"
     assert train(other, "--total-steps", "200").wait() == 0
     (run_dir / "checkpoints" / "last.pt").write_bytes((other / "checkpoints" / "last.pt").read_bytes())
-    job = Job(mpirun_cmd(2, "-m", "a3c.train", "--resume", str(run_dir)))
+    job = Job(mpirun_cmd(2, "-m", "a3c.train", "--resume", str(run_dir)), run_dir)
     assert job.wait() == 2 and "holds a network with --hidden-size 256" in job.output, job.output
 
 
@@ -355,7 +365,7 @@ def test_full_disk_keeps_the_previous_checkpoint(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
 
     cmd = mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--total-steps", "600")
-    job = Job(cmd, preexec_fn=small_disk)
+    job = Job(cmd, run_dir, preexec_fn=small_disk)
     assert job.wait() == 4, job.output[-3000:]
     assert "could not write last.pt" in job.output and "the previous one is intact" in job.output
     assert "Traceback" not in job.output

@@ -65,10 +65,17 @@ def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0
     return rollout
 
 
+# gamma 0.5, by hand: terminated, rewards 1, 1, 0.5 and nothing after: 0.5, 1 + 0.25, 1 + 0.625;
+# truncated, the same rewards and V = 7 after: 0.5 + 3.5, 1 + 2, 1 + 1.5; running, five rewards of 1 and V = 7.
 @pytest.mark.parametrize(
-    "ending, terminated, bootstrap", [("terminated", True, 0.0), ("truncated", False, 7.0), ("running", False, 7.0)]
+    "ending, terminated, returns",
+    [
+        ("terminated", True, [1.625, 1.25, 0.5]),
+        ("truncated", False, [2.5, 3.0, 4.0]),
+        ("running", False, [2.15625, 2.3125, 2.625, 3.25, 4.5]),
+    ],
 )
-def test_rollout_bootstrap(monkeypatch, ending, terminated, bootstrap):
+def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
     rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
     obs, actions, rewards, term, frames, episodes = rollout.collect()
@@ -82,5 +89,4 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, bootstrap):
         assert episodes == [(5.0, 5)]  # raw reward and raw frames, not scaled
         assert rollout.obs[0, 0, 0] == 0  # the env was reset for the next rollout
     _, value_loss, *_ = rollout.gradient(obs, actions, rewards, term)
-    expected = nstep_returns(rewards, bootstrap, 0.5)
-    assert value_loss == pytest.approx(np.mean((expected - 7.0) ** 2), rel=1e-5)
+    assert value_loss == pytest.approx(np.mean((np.array(returns) - 7.0) ** 2), rel=1e-5)

@@ -44,7 +44,9 @@ def socket_bytes(pids: set[int]) -> dict[tuple[str, str], int]:
 def train_watching_sockets(run_dir, *args) -> tuple[Job, int]:
     """Run mpirun.sh to its end, sampling the ranks' TCP sockets; (the job, bytes the ranks received over TCP)."""
     job = Job(
-        [str(ROOT / "mpirun.sh"), "-n", "3", "--run-dir", str(run_dir), *FAST, *args], env=launcher_env() | VERBOSE
+        [str(ROOT / "mpirun.sh"), "-n", "3", "--run-dir", str(run_dir), *FAST, *args],
+        run_dir,
+        env=launcher_env() | VERBOSE,
     )
     seen: dict[tuple[str, str], int] = {}
     while job.proc.poll() is None:

@@ -1,9 +1,9 @@
-"""a3c.units: which hidden units of a saved network still fire."""
+"""a3c.tools.units: which hidden units of a saved network still fire."""
 
 import torch
 
 from a3c.model import ActorCritic
-from a3c.units import unit_report
+from a3c.tools.units import unit_report
 
 
 def test_alive_counts_units_positive_on_some_observation_and_spread_reads_state_dependence():

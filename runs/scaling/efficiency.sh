@@ -7,7 +7,7 @@
 # any target. Run from the repository root.
 B=runs/baseline
 S=runs/scaling
-.venv/bin/python -m a3c.efficiency \
+.venv/bin/python -m a3c.tools.efficiency \
   --run w2-olddefault-seed1=$B/lag-w15/w2-plain --run w2-olddefault-seed2=$B/reference-6M \
   --run w2-olddefault-seed3=runs/reference --run w15-olddefault-seed1=$B/lag-w15/w15-plain \
   --run w2-newdefault-seed1=$B/lag-w15/w2-plain --run w2-newdefault-seed2=$B/reference-6M \

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from a3c.plot import episode_curve, moving_average
+from a3c.tools.plot import episode_curve, moving_average
 
 
 def row(run: Path) -> str:

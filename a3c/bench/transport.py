@@ -1,6 +1,6 @@
 """The trainer over shared memory against the same trainer over TCP only, side by side.
 
-    python -m a3c.bench_transport --workers 2 4 --frames 30000 --repeats 2 --out runs/transport
+    python -m a3c.bench.transport --workers 2 4 --frames 30000 --repeats 2 --out runs/transport
 
 Between hosts every message crosses a network; on one host Open MPI uses shared memory. `mpirun.sh --transport
 tcp` forbids shared memory, so on one host the messages take the loopback TCP path a cluster would take over
@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from a3c import comm
-from a3c.bench_scaling import trainer
+from a3c.bench.scaling import trainer
 
 
 def message_mb(n_params: int) -> tuple[float, float]:
@@ -28,7 +28,7 @@ def message_mb(n_params: int) -> tuple[float, float]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.bench_transport", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.bench.transport", description=__doc__.split("\n\n")[0])
     p.add_argument("--workers", type=int, nargs="+", default=[2, 4], help="worker counts to run")
     p.add_argument("--frames", type=int, default=30_000, help="frames per trainer run")
     p.add_argument("--repeats", type=int, default=2, help="runs of each transport per worker count, alternating")

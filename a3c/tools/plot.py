@@ -1,9 +1,9 @@
 """Learning-curve and score PNGs from a run's tensorboard events (needs the `plot` extra: matplotlib).
 
-python -m a3c.plot RUN_DIR [--out curve.png] [--eval eval.json --hist scores.png]
-python -m a3c.plot RUN_DIR --dips 200        # every collapse of the moving average deeper than 200
-python -m a3c.plot RUN_DIR --trace 3.45e6 3.68e6   # the losses, lag and returns at each log point in a span
-python -m a3c.plot RUN_A RUN_B ... --out compare.png [--at 500000 1000000]   # runs side by side, by frames
+python -m a3c.tools.plot RUN_DIR [--out curve.png] [--eval eval.json --hist scores.png]
+python -m a3c.tools.plot RUN_DIR --dips 200        # every collapse of the moving average deeper than 200
+python -m a3c.tools.plot RUN_DIR --trace 3.45e6 3.68e6   # the losses, lag and returns at each log point in a span
+python -m a3c.tools.plot RUN_A RUN_B ... --out compare.png [--at 500000 1000000]   # runs side by side, by frames
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ def plot_scores(eval_json: Path, out: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.plot", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.tools.plot", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", type=Path, nargs="+", help="one run, or several to compare")
     p.add_argument(
         "--out", type=Path, default=None,
@@ -250,7 +250,7 @@ def main(argv=None) -> int:
         if args.eval:
             plot_scores(args.eval, args.hist or args.eval.with_suffix(".png"))
     except (ValueError, OSError, KeyError) as e:
-        print(f"a3c.plot: error: {e}", file=sys.stderr)
+        print(f"a3c.tools.plot: error: {e}", file=sys.stderr)
         return 2
     return 0
 

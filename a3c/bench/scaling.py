@@ -1,6 +1,6 @@
 """Throughput against worker count: the real trainer next to the same workers rolling out with no master.
 
-    python -m a3c.bench_scaling --workers 1 2 4 --seconds 60 --out runs/scaling
+    python -m a3c.bench.scaling --workers 1 2 4 --seconds 60 --out runs/scaling
 
 For each worker count N, one after the other on an otherwise idle machine:
 
@@ -10,7 +10,7 @@ For each worker count N, one after the other on an otherwise idle machine:
   did in the same time. Its frames/s counts from the first gradient to the last.
 
 Efficiency is trainer / alone. The rows also give the policy lag (updates between a gradient's parameters and
-its apply), rank 0's busy fraction and its time per gradient. Then `a3c.bench_master` measures rank 0 on its
+its apply), rank 0's busy fraction and its time per gradient. Then `a3c.bench.master` measures rank 0 on its
 own against workers that answer instantly, and the worker count at which rank 0 saturates follows:
 (gradients/s rank 0 can apply) / (gradients/s one worker sends).
 """
@@ -25,23 +25,28 @@ import subprocess
 import sys
 from pathlib import Path
 
+from a3c import mpienv
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def mpi_environment() -> dict:
-    """What mpirun.sh sets: root allowed (containers), oversubscription (more ranks than cores), one thread."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", OMPI_MCA_rmaps_base_oversubscribe="1")
-    env.update(PRTE_MCA_rmaps_default_mapping_policy=":oversubscribe", SDL_NO_SIGNAL_HANDLERS="1")
-    env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    env["PATH"] = f"{Path(sys.executable).parent}:{env['PATH']}"
+    """What mpirun.sh sets (a3c/mpi.env), with this Python's environment first on the PATH."""
+    env = mpienv.mpi_environment(PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
     env.setdefault("VIRTUAL_ENV", str(Path(sys.executable).parents[1]))
     return env
 
 
+def saturation_point(ms_per_gradient: float, worker_gradients_per_s: float) -> tuple[float, float]:
+    """(gradients/s rank 0 can apply, workers whose gradients fill that): rank 0 applies one at a time."""
+    capacity = 1000.0 / ms_per_gradient
+    return capacity, capacity / worker_gradients_per_s
+
+
 def _alone(seconds: float) -> dict:
-    from a3c.bench_worker import measure
+    from a3c.bench.worker import measure
 
     return measure(4, seconds)
 
@@ -69,18 +74,18 @@ def trainer(n: int, frames: int, run_dir: Path, options: list[str]) -> dict:
 
 
 def master_alone(gradients: int) -> dict:
-    """a3c.bench_master with one instant worker: rank 0's own cost per gradient."""
+    """a3c.bench.master with one instant worker: rank 0's own cost per gradient."""
     mpirun = Path(sys.executable).parent / "mpirun"
     cmd = [str(mpirun if mpirun.exists() else "mpirun"), "-n", "2", sys.executable, "-m", "mpi4py"]
-    cmd += ["-m", "a3c.bench_master", "--gradients", str(gradients)]
+    cmd += ["-m", "a3c.bench.master", "--gradients", str(gradients)]
     out = subprocess.run(cmd, cwd=ROOT, env=mpi_environment(), capture_output=True, text=True, check=False)
     if out.returncode != 0:
-        raise RuntimeError(f"a3c.bench_master failed:\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
+        raise RuntimeError(f"a3c.bench.master failed:\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
     return json.loads(next(line for line in reversed(out.stdout.splitlines()) if line.startswith('{"workers"')))
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.bench_scaling", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.bench.scaling", description=__doc__.split("\n\n")[0])
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4], help="worker counts to run")
     p.add_argument("--seconds", type=float, default=60.0, help="seconds of each alone run (the trainer matches)")
     p.add_argument("--gradients", type=int, default=3000, help="gradients for the rank-0-alone measurement")
@@ -123,8 +128,7 @@ def main(argv=None) -> int:
         )
     rank0 = master_alone(args.gradients)
     per_worker = rows[0]["alone_gradients_per_s"] / rows[0]["workers"]
-    capacity = 1000.0 / rank0["ms_per_gradient"]
-    saturation = capacity / per_worker
+    capacity, saturation = saturation_point(rank0["ms_per_gradient"], per_worker)
     print(
         f"\nrank 0 alone ({rank0['parameters']:,} parameters): {rank0['ms_per_gradient']:.2f} ms per gradient "
         f"({rank0['cpu_ms_per_gradient']:.2f} ms CPU; check {rank0['check_ms']:.2f}, optimizer step "

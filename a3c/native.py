@@ -3,7 +3,9 @@
 `envs/gfx.c` (FastCarRacing's drawing) and `a3c/fused.c` (rank 0's optimizer step) are small enough that a
 wheel per platform would be more trouble than one `cc` call the first time they are needed. A library is
 built once per source version, flags, compiler and machine type; every caller has a pure-Python fallback for
-a machine without a compiler.
+a machine without a compiler. Each library has an off-switch, `A3C_NATIVE_<NAME>=0`, which runs the fallback
+instead; it lives here rather than in either package so that rank 0's optimizer does not import the env
+package (gymnasium and pygame) to build its step.
 """
 
 from __future__ import annotations
@@ -63,18 +65,21 @@ def load(source: Path, flags: list[str]) -> ctypes.CDLL:
 
 
 class Library:
-    """A C source loaded once, on first use, unless `switch` is set to 0 in the environment; where it cannot
-    be built, a warning that starts with `fallback` (what runs instead) and then None for good."""
+    """A C source loaded once, on first use, unless its off-switch is 0 in the environment; where it cannot be
+    built, a warning that starts with `fallback` (what runs instead) and then None for good.
 
-    def __init__(self, source: Path, flags: list[str], switch: str, fallback: str, declare):
-        self.source, self.flags, self.switch, self.fallback, self.declare = source, flags, switch, fallback, declare
+    The switch is A3C_NATIVE_<NAME>; `old_switch` is the name it had before, still honoured."""
+
+    def __init__(self, source: Path, flags: list[str], name: str, fallback: str, declare, old_switch: str = ""):
+        self.source, self.flags, self.fallback, self.declare = source, flags, fallback, declare
+        self.switches = [f"A3C_NATIVE_{name}", *filter(None, [old_switch])]
         self.lib: ctypes.CDLL | None = None
         self.tried = False
 
     def get(self) -> ctypes.CDLL | None:
         if not self.tried:
             self.tried = True
-            if os.environ.get(self.switch, "1") != "0":
+            if all(os.environ.get(switch, "1") != "0" for switch in self.switches):
                 try:
                     lib = load(self.source, self.flags)
                     self.declare(lib)  # ctypes signatures

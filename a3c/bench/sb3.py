@@ -1,7 +1,7 @@
 """A3C against Stable-Baselines3's A2C on this machine: same wall-clock budget, observations, actions, test seeds.
 
     pip install -e '.[bench]'
-    python -m a3c.bench_sb3 --minutes 60 --episodes 100 --out runs/sb3-vs-a3c
+    python -m a3c.bench.sb3 --minutes 60 --episodes 100 --out runs/sb3-vs-a3c
 
 One method after the other, never both at once, so each has every core:
 
@@ -29,10 +29,10 @@ import sys
 import time
 from pathlib import Path
 
-from a3c.bench_scaling import mpi_environment
+from a3c.bench.scaling import mpi_environment
 from a3c.evaluate import DEFAULT_SEED, actor, make_eval_env, run_episode, summarize
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_a3c(out: Path, seconds: float, cores: int) -> dict:
@@ -136,7 +136,7 @@ def sb3_policy(path: Path):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.bench_sb3", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.bench.sb3", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=60.0, help="wall-clock training budget of each method")
     p.add_argument("--episodes", type=int, default=100, help="test episodes for each method")
     p.add_argument("--cores", type=int, default=os.cpu_count(), help="A3C workers and SB3 envs")

@@ -1,6 +1,6 @@
 """Which hidden units of saved networks still fire, on one fixed set of observations.
 
-python -m a3c.units CHECKPOINT ... [--driver runs/reference/model.pt] [--steps 300] [--seeds 5 6]
+python -m a3c.tools.units CHECKPOINT ... [--driver runs/reference/model.pt] [--steps 300] [--seeds 5 6]
 
 Every network is shown the same observations: those a driver policy (by default the shipped reference model)
 sees on the given tracks. A network's own observations would not do: a policy that stands still sees one
@@ -62,7 +62,7 @@ def unit_report(model: torch.nn.Module, obs: torch.Tensor) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.units", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.tools.units", description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoints", type=Path, nargs="+")
     p.add_argument("--driver", type=Path, default=Path("runs/reference/model.pt"), help="the policy that drives")
     p.add_argument("--steps", type=int, default=300, help="agent steps per track")
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         obs = driven_observations(args.driver, args.steps, args.seeds)
         rows = [(path, *load_model(path)[1:]) for path in args.checkpoints]
     except CheckpointError as e:
-        print(f"a3c.units: error: {e}", file=sys.stderr)
+        print(f"a3c.tools.units: error: {e}", file=sys.stderr)
         return 2
     print(f"{len(obs)} observations driven by {args.driver}; alive = positive on at least one")
     print(f"{'frames':>10} {'alive per layer':>24} {'entropy':>8} {'spread':>7} {'V':>7}  checkpoint")

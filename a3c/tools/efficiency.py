@@ -1,6 +1,6 @@
 """Data efficiency against the worker count, from the runs under one folder and any named with --run.
 
-    python -m a3c.efficiency runs/scaling --targets 300 500 800 --drop-after 700 --out runs/scaling/efficiency.png
+    python -m a3c.tools.efficiency runs/scaling --targets 300 500 800 --drop-after 700 --out runs/scaling/efficiency.png
 
 Run folders are named w<W>-<variant>-seed<S>. For each run: the frames at which a full window's moving average
 first reached each target, the largest fall of the moving average below its running best once it had first
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a3c.plot import episode_curve, moving_average
+from a3c.tools.plot import episode_curve, moving_average
 
 NAME = re.compile(r"^w(\d+)-(.+)-seed(\d+)$")
 
@@ -136,7 +136,7 @@ def plot(rows: list[dict], targets: list[float], out: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.efficiency", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.tools.efficiency", description=__doc__.split("\n\n")[0])
     p.add_argument("folder", type=Path, nargs="?", help="a folder of run folders named w<W>-<variant>-seed<S>")
     p.add_argument(
         "--run", action="append", default=[], metavar="NAME=PATH",
@@ -156,20 +156,21 @@ def main(argv=None) -> int:
                 p.error(f"--run takes NAME=PATH with NAME like w2-default-seed1, got {item!r}")
             candidates.append((Path(path), name))
     except OSError as e:
-        print(f"a3c.efficiency: error: {e}", file=sys.stderr)
+        print(f"a3c.tools.efficiency: error: {e}", file=sys.stderr)
         return 2
     rows = []
     for run_dir, name in candidates:
         try:
             row = run_row(run_dir, args.targets, args.window, args.drop_after, name)
         except (OSError, ValueError) as e:  # a run that has not finished an episode yet, a missing folder
-            print(f"a3c.efficiency: left out: {e}", file=sys.stderr)
+            print(f"a3c.tools.efficiency: left out: {e}", file=sys.stderr)
             continue
         if row:
             rows.append(row)
     if not rows:
         print(
-            "a3c.efficiency: error: no run named w<W>-<variant>-seed<S> (a folder of them, or --run)", file=sys.stderr
+            "a3c.tools.efficiency: error: no run named w<W>-<variant>-seed<S> (a folder of them, or --run)",
+            file=sys.stderr,
         )
         return 2
     rows.sort(key=lambda r: (r["variant"], r["workers"], r["seed"]))

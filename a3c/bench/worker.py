@@ -1,6 +1,6 @@
 """One worker's throughput without MPI: env frames/s of rollout + gradient, and where the time goes.
 
-    python -m a3c.bench_worker --seconds 20 --action-repeat 1 2 4 8
+    python -m a3c.bench.worker --seconds 20 --action-repeat 1 2 4 8
 
 All settings run one after another in this process, so their ratios are comparable.
 """
@@ -54,7 +54,7 @@ def measure(action_repeat: int, seconds: float) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.bench_worker", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.bench.worker", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=20.0, help="seconds per setting")
     p.add_argument("--action-repeat", type=int, nargs="+", default=[1, 2, 4, 8])
     args = p.parse_args(argv)

@@ -1,6 +1,6 @@
 """Rank 0's cost per gradient, with workers that answer instantly, so rank 0 is the only bottleneck.
 
-    mpirun -n 2 python -m mpi4py -m a3c.bench_master --gradients 3000
+    mpirun -n 2 python -m mpi4py -m a3c.bench.master --gradients 3000
 
 Rank 0 is the real `Master` with the default network and optimizer; the other ranks replay one fixed, finite
 gradient as fast as rank 0 takes them. Rank 0 prints one JSON line: its busy time per gradient (receive, check,
@@ -73,7 +73,7 @@ def synthetic_worker(world, n_params: int, poll: float) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="a3c.bench_master", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="a3c.bench.master", description=__doc__.split("\n\n")[0])
     p.add_argument("--gradients", type=int, default=3000, help="gradients rank 0 applies")
     p.add_argument("--poll", type=float, default=0.0, help="synthetic workers' poll sleep (0: spin)")
     args = p.parse_args(argv)
@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     world = MPI.COMM_WORLD
     if world.size < 2:
-        print("a3c.bench_master: error: needs at least 2 MPI ranks", file=sys.stderr)
+        print("a3c.bench.master: error: needs at least 2 MPI ranks", file=sys.stderr)
         return 2
     cfg = Config(
         lr=BASE_LR,

@@ -1,0 +1,104 @@
+"""Rank 0's arithmetic without MPI traffic: the lr schedule, the sync-mode average, the 1/lag step, capacity.
+
+The Master is built on a stand-in for a 3-rank world (2 workers) whose messages are written by hand into its
+receive buffers; nothing is sent.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from a3c import comm
+from a3c.bench.scaling import saturation_point
+from a3c.config import Config
+from a3c.master import Master
+from a3c.optim import learning_rate
+from a3c.shutdown import StopRequest
+
+
+class ThreeRanks:
+    """Enough of an MPI communicator for Master.__init__: rank 0 of 3."""
+
+    size, rank = 3, 0
+
+
+def master(tmp_path, **options) -> Master:
+    cfg = Config(run_dir=str(tmp_path), lr=1e-3, lr_schedule="constant", **options).validate()
+    return Master(cfg, ThreeRanks(), tmp_path, StopRequest())
+
+
+def gradient(m: Master, i: int, values, version=None) -> None:
+    """Worker i's message: every element of its gradient one of `values`, in turn."""
+    link = m.links[i]
+    link.inbox.payload[:] = np.resize(np.asarray(values, np.float32), link.inbox.payload.size)
+    link.inbox.ints[comm.G_VERSION] = m.counters.updates if version is None else version
+
+
+def test_the_linear_schedule_falls_to_zero_at_the_budget_and_stays_there():
+    cfg = Config(lr=1e-3, total_steps=1000)
+    assert [learning_rate(cfg, f) for f in (0, 250, 500, 1000, 1500)] == pytest.approx([1e-3, 7.5e-4, 5e-4, 0, 0])
+    constant = Config(lr=1e-3, total_steps=1000, lr_schedule="constant")
+    assert learning_rate(constant, 900) == 1e-3
+
+
+def test_sync_mode_steps_once_on_the_mean_of_the_usable_gradients(tmp_path):
+    """Gradients 1 and 3 average to 2. A non-finite one is left out of the mean, not counted as a zero."""
+    m = master(tmp_path, mode="sync")
+    gradient(m, 0, [1.0, -2.0])
+    gradient(m, 1, [3.0, -4.0])
+    m.apply_round([0, 1])
+    assert m.counters.updates == 1 and m.mean_grad[:4].tolist() == [2.0, -3.0, 2.0, -3.0]
+    gradient(m, 0, [np.nan, 1.0])
+    gradient(m, 1, [5.0, 6.0])
+    m.apply_round([0, 1])
+    assert m.counters.updates == 2 and m.counters.rejected_gradients == 1
+    assert m.mean_grad[:2].tolist() == [5.0, 6.0]
+    m.monitor.close()
+
+
+def test_inverse_lag_scaling_takes_a_step_one_lag_th_the_size(tmp_path):
+    """From RMSProp's TF-style start (square average 1), a gradient of 1 moves every weight by
+    lr / (sqrt(0.99 + 0.01) + eps) = lr / (1 + 1e-5); at lag 4 with --lag-scaling inverse, a quarter of that."""
+    m = master(tmp_path, lag_scaling="inverse")
+    full = 1e-3 / (1 + 1e-5)
+    for lag, expected in ((1, full), (4, full / 4)):
+        before = m.params.copy()
+        gradient(m, 0, [1.0])
+        m.apply(0, lag)
+        # each weight is stored in float32: its move is exact to within one unit in the last place of the
+        # larger of its old and new values
+        ulp = np.maximum(np.spacing(np.abs(before)), np.spacing(np.abs(m.params)))
+        assert np.all(np.abs((before - m.params) - expected) <= ulp)
+    assert m.counters.lag_scaled == 1 and m.counters.updates == 2
+    m.monitor.close()
+
+
+def test_gradients_from_before_a_rollback_are_dropped_and_counted(tmp_path):
+    m = master(tmp_path)
+    m.counters.updates = m.counters.rollback_version = 5
+    before = m.params.copy()
+    gradient(m, 0, [1.0], version=4)
+    m.apply(0, lag=1)
+    assert np.array_equal(before, m.params) and m.counters.stale_gradients_dropped == 1
+    m.monitor.close()
+
+
+def test_rank0_saturates_where_the_workers_send_what_it_can_apply():
+    """2 ms per gradient is 500 gradients/s; workers that send 12.5 each fill that at 40."""
+    assert saturation_point(2.0, 12.5) == (500.0, 40.0)
+    assert math.isclose(saturation_point(1.05, 12.4)[1], 1000 / 1.05 / 12.4)
+
+
+def test_the_checkpoint_holds_every_counter(tmp_path):
+    """Each counter of a3c/counters.py is saved and restored, the two once forgotten included."""
+    m = master(tmp_path)
+    m.counters.stale_gradients_dropped, m.counters.checkpoint_failures = 3, 2
+    state = m.state()
+    restored = master(tmp_path / "again", mode="async")
+    restored.restore(state)
+    assert restored.counters.stale_gradients_dropped == 3 and restored.counters.checkpoint_failures == 2
+    assert torch.equal(torch.from_numpy(restored.params), torch.from_numpy(m.params))
+    m.monitor.close()
+    restored.monitor.close()

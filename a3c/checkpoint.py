@@ -14,7 +14,9 @@ from a3c.config import Config, ConfigError
 from a3c.model import build_model
 
 FORMAT = 1
-REQUIRED = ("model", "optimizer", "global_step", "updates", "config", "obs_shape", "n_actions")
+REQUIRED = ("model", "optimizer", "frames", "updates", "config", "obs_shape", "n_actions")
+# Keys that checkpoints written before a rename still carry: {old name: name now}.
+RENAMED = {"global_step": "frames"}
 
 
 class CheckpointError(Exception):
@@ -61,6 +63,10 @@ def load(path: Path) -> dict:
     # torch.load raises many exception types on a damaged file; to a user they all mean the same.
     except Exception as e:  # noqa: BLE001
         raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({type(e).__name__})") from None
+    if isinstance(state, dict):
+        for old, new in RENAMED.items():
+            if old in state and new not in state:
+                state[new] = state.pop(old)
     if not isinstance(state, dict) or any(key not in state for key in REQUIRED):
         raise CheckpointError(f"{path}: not an a3c checkpoint (expected keys {', '.join(REQUIRED)})")
     if state.get("format") != FORMAT:

@@ -30,15 +30,15 @@ class ConfigError(ValueError):
 @dataclass
 class Config:
     # Budget and output
-    total_steps: int = 6_000_000
-    """env frames (not agent steps) to train for, summed over all workers"""
+    total_frames: int = 6_000_000
+    """env frames (not agent steps) to train for, summed over all workers (also --total-steps, its old name)"""
     run_dir: str = ""
     """where config.json, tensorboard events and checkpoints go; empty means runs/<env-id>__<time>"""
     resume: str = ""
     """a run folder to continue from its checkpoints/last.pt and config.json; options given with it override
     the saved ones (not those that shape the network)"""
     seed: int = 1
-    """base seed; rank r's env and torch seeds are drawn from (seed, r, resume step) into [2**31, 2**32),
+    """base seed; rank r's env and torch seeds are drawn from (seed, r, resume frame) into [2**31, 2**32),
     apart from every test seed (a3c.evaluate takes seeds below 2**31)"""
     checkpoint_interval: float = 300.0
     """seconds between writes of checkpoints/last.pt (it is also written at the end)"""
@@ -87,7 +87,7 @@ class Config:
     """initial learning rate; 0 chooses it from the worker count W: 1e-3 / sqrt(W - 1), at most 1e-3 (see
     auto_settings)"""
     lr_schedule: Literal["linear", "constant"] = "linear"
-    """linear anneals the learning rate to 0 at total_steps"""
+    """linear anneals the learning rate to 0 at total_frames"""
     rmsprop_alpha: float = 0.99
     """RMSProp smoothing constant"""
     optim_eps: float = 1e-5
@@ -105,6 +105,10 @@ class Config:
     activation: Literal["relu", "leaky_relu"] = "relu"
     """nonlinearity after every conv and dense layer; leaky_relu (slope 0.01 below 0) keeps a gradient where
     ReLU has none, so a unit pushed below 0 for every input can come back"""
+    torso: Literal["shared", "separate"] = "shared"
+    """shared: the policy and value heads read one torso (the A3C paper's); separate: each has its own conv
+    torso and dense layer, so the value error's gradient cannot change the features the policy reads (twice
+    the network)"""
     norm: Literal["none", "layer"] = "none"
     """layer: LayerNorm on the dense layer's pre-activations, so each observation's 256 inputs to the
     nonlinearity have mean 0 and about half of them fire whatever one update did to the weights; none: plain
@@ -135,7 +139,7 @@ class Config:
 
     def validate(self) -> Config:
         """Raise ConfigError naming the first option whose value makes no sense."""
-        positive_int = ("total_steps", "n_steps", "action_repeat", "frame_stack", "return_window", "hidden_size")
+        positive_int = ("total_frames", "n_steps", "action_repeat", "frame_stack", "return_window", "hidden_size")
         for name in positive_int:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{flag(name)} must be at least 1, got {getattr(self, name)}")
@@ -186,6 +190,7 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict) -> Config:
         """Build a Config from a saved dict; keys this version does not know are an error."""
+        data = {RENAMED.get(k, k): v for k, v in data.items()}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -194,7 +199,9 @@ class Config:
         return cls(**{**PREDATED, **data})
 
 
-PREDATED = {"activation": "relu", "norm": "none", "update_clip": 0.0, "entropy_target": 0.0}
+# Options that had another name before, as config.json and the CLI may still give them: {old: now}.
+RENAMED = {"total_steps": "total_frames"}
+PREDATED = {"activation": "relu", "norm": "none", "torso": "shared", "update_clip": 0.0, "entropy_target": 0.0}
 
 
 def flag(name: str) -> str:
@@ -240,7 +247,8 @@ def build_parser(prog: str = "a3c.train", defaults: bool = True) -> argparse.Arg
             kwargs["type"] = str
         else:
             kwargs["type"] = hint
-        parser.add_argument(flag(f.name), **kwargs)
+        old = [flag(o) for o, now in RENAMED.items() if now == f.name]
+        parser.add_argument(flag(f.name), *old, **kwargs)
     return parser
 
 
@@ -256,7 +264,7 @@ def given_options(argv: list[str]) -> dict:
 
 
 # Options that decide the network's shape or its inputs and outputs: a checkpoint only fits its own.
-NETWORK_OPTIONS = ("model", "hidden_size", "frame_stack", "action_set")
+NETWORK_OPTIONS = ("model", "hidden_size", "frame_stack", "action_set", "torso", "norm")
 
 
 def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:
@@ -317,7 +325,7 @@ def write_config(cfg: Config, run_dir: Path, world_size: int, resumed_at: int | 
         saved = json.loads(path.read_text()) if path.exists() else {}
         resumes = saved.get("resumes", [])
         seeds = {r: worker_seed(cfg.seed, r, resumed_at) for r in range(1, world_size)}
-        resumes.append({"global_step": resumed_at, "changes": changes or {}, "world_size": world_size, "seeds": seeds})
+        resumes.append({"frames": resumed_at, "changes": changes or {}, "world_size": world_size, "seeds": seeds})
     data = {
         "config": cfg.to_dict(),
         "world_size": world_size,
@@ -355,14 +363,14 @@ def describe_auto(chosen: dict, workers: int) -> str:
 TRAIN_SEEDS_FROM = 2**31
 
 
-def worker_seed(seed: int, rank: int, start_step: int = 0, restart: int = 0) -> int:
+def worker_seed(seed: int, rank: int, start_frame: int = 0, restart: int = 0) -> int:
     """Rank r's seed for its env, its action space and torch, in [2**31, 2**32).
 
-    A resumed run draws again from the step it resumed at, so it does not replay its first episodes; an env
-    rebuilt after a failure draws from its restart count. A hash, not a sum: seed + 10,000 * rank + step put
+    A resumed run draws again from the frame it resumed at, so it does not replay its first episodes; an env
+    rebuilt after a failure draws from its restart count. A hash, not a sum: seed + 10,000 * rank + resume frame put
     a run resumed near 990 k frames onto the test seeds from 1,000,000 up.
     """
-    key = f"{seed}:{rank}:{start_step}:{restart}".encode()
+    key = f"{seed}:{rank}:{start_frame}:{restart}".encode()
     draw = int.from_bytes(hashlib.sha256(key).digest()[:8], "little")
     return TRAIN_SEEDS_FROM + draw % TRAIN_SEEDS_FROM
 

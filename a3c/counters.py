@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, fields
 
 @dataclass
 class Counters:
-    global_step: int = 0
+    frames: int = 0
     """env frames trained on (every worker's, over every segment of a resumed run)"""
     updates: int = 0
     """the parameter version: optimizer steps, plus one per rollback (a version never goes back)"""

@@ -51,9 +51,9 @@ class Master:
         self.counters = Counters()
         self.guard = Guard(cfg.return_window, cfg.collapse_drop, cfg.max_rollbacks)
         returns = self.restore(resume) if resume is not None else []
-        self.start_step = self.counters.global_step
+        self.start_frame = self.counters.frames
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
-        self.monitor = Monitor(cfg, run_dir, self.start_step, returns, resumed=resume is not None)
+        self.monitor = Monitor(cfg, run_dir, self.start_frame, returns, resumed=resume is not None)
 
         # this segment's gradients received and their lags, and rank 0's time applying them
         self.gradients = self.lag_sum = self.lag_max = 0
@@ -68,10 +68,10 @@ class Master:
         self.stop_deadline = 0.0
 
     def restore(self, state: dict) -> list[float]:
-        """Continue from a checkpoint: weights, optimizer, counters and the lr schedule's position (global_step).
+        """Continue from a checkpoint: weights, optimizer, counters and the lr schedule's position (frames).
 
         Rank 0 draws no random numbers after building the network, so only torch's generator is restored; the
-        workers reseed from (seed, rank, resume step), see config.worker_seed.
+        workers reseed from (seed, rank, resume frame), see config.worker_seed.
         """
         self.model.load_state_dict(state["model"])  # copies into the tensors that view self.params
         self.optimizer.load_state_dict(state["optimizer"])
@@ -103,9 +103,9 @@ class Master:
         self.counters.rejected_gradients += 1
         return False
 
-    def step(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
+    def update(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
         self.flat.grad = grad  # a view of the receive buffer: no copy
-        set_lr(self.optimizer, learning_rate(self.cfg, self.counters.global_step) * lr_scale)
+        set_lr(self.optimizer, learning_rate(self.cfg, self.counters.frames) * lr_scale)
         self.optimizer.step()
         self.counters.updates += 1
 
@@ -123,7 +123,7 @@ class Master:
         elif self.finite(i):
             scale = 1.0 / lag if cfg.lag_scaling == "inverse" and lag > 1 else 1.0
             c.lag_scaled += int(scale < 1.0)
-            self.step(self.link_grads[i], scale)
+            self.update(self.link_grads[i], scale)
 
     def apply_round(self, ready: list[int]) -> None:
         """Sync mode: one update from the mean of the ready workers' gradients, summed in rank order so that
@@ -136,21 +136,21 @@ class Master:
                 used += 1
         if used:
             total.mul_(1.0 / used)
-            self.step(total)
+            self.update(total)
 
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         """Count a gradient's frames and episodes, and act on the guard's verdict on the moving average."""
         c = self.counters
         self.gradients, self.lag_sum, self.lag_max = self.gradients + 1, self.lag_sum + lag, max(self.lag_max, lag)
         self.last_frame_time = time.monotonic()
-        c.global_step += int(msg.ints[comm.G_FRAMES])
+        c.frames += int(msg.ints[comm.G_FRAMES])
         if self.first_gradient is None:
-            self.first_gradient = (self.last_frame_time, c.global_step)
+            self.first_gradient = (self.last_frame_time, c.frames)
         c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
         self.monitor.record_update(msg.header[comm.G_STATS], lag)
         for ret, length in msg.episodes():
             c.episodes += 1
-            self.monitor.record_episode(ret, length, c.global_step)
+            self.monitor.record_episode(ret, length, c.frames)
         if not self.monitor.returns:
             return
         mean = self.monitor.mean_return()
@@ -177,7 +177,7 @@ class Master:
         self.counters.rollback_version = self.counters.updates
         self.monitor.returns.clear()  # the guard judges the restored policy on its own episodes
         print(
-            f"a3c: reward collapse at frame {self.counters.global_step:,}: moving average {mean:.1f} against best "
+            f"a3c: reward collapse at frame {self.counters.frames:,}: moving average {mean:.1f} against best "
             f"{self.guard.best_return:.1f}; reloaded best.pt (rollback {self.guard.rollbacks_to_best} of at most "
             f"{self.cfg.max_rollbacks} to it)",
             flush=True,
@@ -220,7 +220,7 @@ class Master:
         link.check(status)
         if link.failed():
             self.fail(f"rank {link.rank}'s env failed {int(link.inbox.ints[comm.G_ENV_RESTARTS])} times in a row")
-        if self.stopping or self.counters.global_step >= self.cfg.total_steps:
+        if self.stopping or self.counters.frames >= self.cfg.total_frames:
             self.reply(i, comm.CMD_STOP)
             return False
         return True
@@ -269,8 +269,8 @@ class Master:
         self.stopping = reason
         self.stop_saved = self.save("last.pt")
         self.stop_deadline = time.monotonic() + comm.STOP_GRACE  # then give up on workers that do not report in
-        step = self.counters.global_step
-        print(f"a3c: {reason}: last.pt written at frame {step:,}; stopping the workers", flush=True)
+        frame = self.counters.frames
+        print(f"a3c: {reason}: last.pt written at frame {frame:,}; stopping the workers", flush=True)
 
     def past_deadline(self) -> bool:
         return bool(self.stopping) and time.monotonic() > self.stop_deadline
@@ -298,8 +298,8 @@ class Master:
                 "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.flat.numel(),
             })  # fmt: skip
             self.marks = (cpu, wall, self.busy, c.updates)
-            lr = learning_rate(cfg, c.global_step)
-            self.monitor.log(c.global_step, c.updates, c.episodes, lr, extra, self.guard.best_return)
+            lr = learning_rate(cfg, c.frames)
+            self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
         return saved
 
     def run(self) -> dict:
@@ -351,14 +351,14 @@ class Master:
         c, gradients = self.counters, max(self.gradients, 1)
         # frames/s from the first gradient's arrival to the last one's: neither the workers' start-up nor the
         # wait for them after the budget is in it, nor the first gradient's frames, made before the clock starts
-        first_time, first_step = self.first_gradient or (self.segment_start, self.start_step)
+        first_time, first_frame = self.first_gradient or (self.segment_start, self.start_frame)
         return {
             **c.state(),
-            "start_step": self.start_step,
+            "start_frame": self.start_frame,
             "start_params_sha256": start_digest,
             "wall_seconds": wall,
             "trained_seconds": c.trained_seconds + wall,
-            "fps": (c.global_step - first_step) / max(self.last_frame_time - first_time, 1e-9),
+            "fps": (c.frames - first_frame) / max(self.last_frame_time - first_time, 1e-9),
             "master_cpu_share": (time.process_time() - self.cpu_start) / wall,
             "master_busy_share": self.busy / wall,
             "gradients": self.gradients,

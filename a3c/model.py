@@ -33,8 +33,25 @@ def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
     return layer
 
 
+def features(obs_shape, model: str, hidden_size: int, act, norm: str) -> tuple[nn.Sequential, nn.Sequential]:
+    """(conv torso, dense layer): observations to the hidden_size features the heads read."""
+    layers, channels = [], obs_shape[0]
+    for out, kernel, stride in TORSOS[model]:
+        layers += [orthogonal(nn.Conv2d(channels, out, kernel, stride), np.sqrt(2)), act()]
+        channels = out
+    layers.append(nn.Flatten())
+    torso = nn.Sequential(*layers)
+    with torch.no_grad():
+        flat = torso(torch.zeros(1, *obs_shape)).shape[1]
+    dense = [orthogonal(nn.Linear(flat, hidden_size), np.sqrt(2))]
+    if norm == "layer":
+        dense.append(nn.LayerNorm(hidden_size))
+    return torso, nn.Sequential(*dense, act())
+
+
 class ActorCritic(nn.Module):
-    """Conv torso, one dense layer, a softmax policy head and a linear value head."""
+    """Conv torso, one dense layer, a softmax policy head and a linear value head; with torso="separate" the
+    value head has a torso and dense layer of its own."""
 
     def __init__(
         self,
@@ -44,29 +61,27 @@ class ActorCritic(nn.Module):
         hidden_size: int = 256,
         activation="relu",
         norm: str = "none",
+        torso: str = "shared",
     ):
         super().__init__()
-        act = ACTIVATIONS[activation]
-        layers, channels = [], obs_shape[0]
-        for out, kernel, stride in TORSOS[model]:
-            layers += [orthogonal(nn.Conv2d(channels, out, kernel, stride), np.sqrt(2)), act()]
-            channels = out
-        layers.append(nn.Flatten())
-        self.torso = nn.Sequential(*layers)
-        with torch.no_grad():
-            flat = self.torso(torch.zeros(1, *obs_shape)).shape[1]
-        dense = [orthogonal(nn.Linear(flat, hidden_size), np.sqrt(2))]
-        if norm == "layer":
-            dense.append(nn.LayerNorm(hidden_size))
-        self.dense = nn.Sequential(*dense, act())
+        self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
+        # separate: the value head reads features of its own, which the value error's gradient cannot move
+        # under the policy (both parameter sets still travel in one flat buffer)
+        self.critic_features = (
+            nn.Sequential(*features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm))
+            if torso == "separate"
+            else None
+        )
         # Small policy weights start the policy near uniform, so early exploration is not biased.
         self.actor = orthogonal(nn.Linear(hidden_size, n_actions), 0.01)
         self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 frames in [0, 255] -> (policy logits, state value)."""
-        h = self.dense(self.torso(obs.float() / 255.0))
-        return self.actor(h), self.critic(h).squeeze(-1)
+        x = obs.float() / 255.0
+        h = self.dense(self.torso(x))
+        h_value = h if self.critic_features is None else self.critic_features(x)
+        return self.actor(h), self.critic(h_value).squeeze(-1)
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)[1]
@@ -80,7 +95,7 @@ class ActorCritic(nn.Module):
 
 
 def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic:
-    return ActorCritic(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm)
+    return ActorCritic(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso)
 
 
 def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray) -> None:

@@ -37,14 +37,14 @@ def hms(seconds: float) -> str:
 class Monitor:
     """Aggregates per-update statistics between log points, so the apply loop only appends to lists."""
 
-    def __init__(self, cfg: Config, run_dir: Path, start_step: int = 0, returns=(), resumed: bool = False):
+    def __init__(self, cfg: Config, run_dir: Path, start_frame: int = 0, returns=(), resumed: bool = False):
         """A resumed run continues its curves: points the interrupted run wrote past its checkpoint are purged
-        (tensorboard's purge_step), so no step appears twice or goes back."""
+        (tensorboard's purge_step), so no frame appears twice or goes back."""
         self.cfg = cfg
-        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=start_step if resumed else None)
+        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=start_frame if resumed else None)
         self.status_path = run_dir / "status.json"
-        # hparams are written at step 0: after a resume past it, tensorboard would read them as a restart
-        if not start_step:
+        # hparams are written at frame 0: after a resume past it, tensorboard would read them as a restart
+        if not start_frame:
             self.writer.add_text("hyperparameters", hparams_markdown(cfg))
             # Written into this run's own event file, not a sub-run, so the HParams tab links to these curves.
             for summary in hparams(cfg.to_dict(), {"charts/episodic_return": 0.0}):
@@ -53,7 +53,7 @@ class Monitor:
         self.updates: list[tuple[float, ...]] = []
         self.lags: list[int] = []
         self.start = self.last_time = time.monotonic()
-        self.start_frames = self.last_frames = start_step
+        self.start_frames = self.last_frames = start_frame
         self.last_logged = -1
 
     def record_update(self, stats, lag: int) -> None:
@@ -62,10 +62,10 @@ class Monitor:
         self.updates.append(tuple(float(x) for x in stats))
         self.lags.append(lag)
 
-    def record_episode(self, ret: float, length: int, step: int) -> None:
+    def record_episode(self, ret: float, length: int, frame: int) -> None:
         self.returns.append(ret)
-        self.writer.add_scalar("charts/episodic_return", ret, step)
-        self.writer.add_scalar("charts/episodic_length", length, step)
+        self.writer.add_scalar("charts/episodic_return", ret, frame)
+        self.writer.add_scalar("charts/episodic_length", length, frame)
 
     def mean_return(self) -> float:
         return float(np.mean(self.returns)) if self.returns else float("nan")
@@ -73,52 +73,52 @@ class Monitor:
     def due(self, now: float) -> bool:
         return now - self.last_time >= self.cfg.log_interval
 
-    def log(self, step: int, updates: int, episodes: int, lr: float, extra: dict[str, float], best: float) -> None:
-        if step == self.last_logged:
+    def log(self, frame: int, updates: int, episodes: int, lr: float, extra: dict[str, float], best: float) -> None:
+        if frame == self.last_logged:
             return  # nothing trained since the last point (the final log right after a regular one)
-        self.last_logged = step
+        self.last_logged = frame
         now = time.monotonic()
-        fps = (step - self.last_frames) / max(now - self.last_time, 1e-9)
+        fps = (frame - self.last_frames) / max(now - self.last_time, 1e-9)
         w = self.writer
-        w.add_scalar("charts/fps", fps, step)
-        w.add_scalar("charts/learning_rate", lr, step)
-        w.add_scalar("charts/updates", updates, step)
+        w.add_scalar("charts/fps", fps, frame)
+        w.add_scalar("charts/learning_rate", lr, frame)
+        w.add_scalar("charts/updates", updates, frame)
         if self.updates:
             columns = np.array(self.updates, dtype=np.float64)
             for tag, value in zip(UPDATE_TAGS, columns.mean(axis=0)):
-                w.add_scalar(tag, value, step)
-            w.add_histogram("losses/grad_norm_hist", columns[:, 3], step)
-            w.add_scalar("policy/lag_mean", float(np.mean(self.lags)), step)
-            w.add_scalar("policy/lag_max", float(np.max(self.lags)), step)
+                w.add_scalar(tag, value, frame)
+            w.add_histogram("losses/grad_norm_hist", columns[:, 3], frame)
+            w.add_scalar("policy/lag_mean", float(np.mean(self.lags)), frame)
+            w.add_scalar("policy/lag_max", float(np.max(self.lags)), frame)
             # integer bins, so each bar is one lag value
             lags = np.array(self.lags)
-            w.add_histogram("policy/lag_hist", lags, step, bins=np.arange(-0.5, lags.max() + 1.5))
+            w.add_histogram("policy/lag_hist", lags, frame, bins=np.arange(-0.5, lags.max() + 1.5))
         for tag, value in extra.items():
-            w.add_scalar(tag, value, step)
+            w.add_scalar(tag, value, frame)
         self.updates.clear()
         self.lags.clear()
         w.flush()  # so `tensorboard --logdir runs` shows the run as it goes, not two minutes late
-        self.last_time, self.last_frames = now, step
-        self.console(step, fps, updates, episodes, best, now)
-        self.status(step, fps, updates, episodes, best)
+        self.last_time, self.last_frames = now, frame
+        self.console(frame, fps, updates, episodes, best, now)
+        self.status(frame, fps, updates, episodes, best)
 
-    def console(self, step: int, fps: float, updates: int, episodes: int, best: float, now: float) -> None:
-        total = self.cfg.total_steps
-        overall_fps = (step - self.start_frames) / max(now - self.start, 1e-9)
-        eta = (total - step) / overall_fps if overall_fps > 0 else float("inf")
+    def console(self, frame: int, fps: float, updates: int, episodes: int, best: float, now: float) -> None:
+        total = self.cfg.total_frames
+        overall_fps = (frame - self.start_frames) / max(now - self.start, 1e-9)
+        eta = (total - frame) / overall_fps if overall_fps > 0 else float("inf")
         line = (
-            f"[{100 * step / total:5.1f}%] frames {step:,}/{total:,}  fps {fps:,.0f}  updates {updates:,}  "
+            f"[{100 * frame / total:5.1f}%] frames {frame:,}/{total:,}  fps {fps:,.0f}  updates {updates:,}  "
             f"episodes {episodes:,}  return({len(self.returns)}) {self.mean_return():.1f}  best {best:.1f}  "
             f"elapsed {hms(now - self.start)}  ETA {hms(max(eta, 0))}"
         )
         # One plain line per interval: mpirun forwards output through a pty, and "\r" would garble log files.
         print(line, flush=True)
 
-    def status(self, step: int, fps: float, updates: int, episodes: int, best: float) -> None:
+    def status(self, frame: int, fps: float, updates: int, episodes: int, best: float) -> None:
         """The console line's figures as JSON, replaced at every log point, for scripts that watch a run."""
         mean = self.mean_return()
         state = {
-            "global_step": step, "total_steps": self.cfg.total_steps, "fps": fps, "updates": updates,
+            "frames": frame, "total_frames": self.cfg.total_frames, "fps": fps, "updates": updates,
             "episodes": episodes, "mean_return": mean if np.isfinite(mean) else None,
             "best_return": best if np.isfinite(best) else None, "time": time.time(),
         }  # fmt: skip
@@ -129,8 +129,8 @@ class Monitor:
         except OSError:
             pass  # a full disk: the checkpoint's failure is the one reported
 
-    def note(self, tag: str, text: str, step: int) -> None:
-        self.writer.add_text(tag, text, step)
+    def note(self, tag: str, text: str, frame: int) -> None:
+        self.writer.add_text(tag, text, frame)
         self.writer.flush()
 
     def close(self) -> None:

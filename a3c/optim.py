@@ -14,10 +14,10 @@ from a3c.config import Config
 
 
 def learning_rate(cfg: Config, frames: int) -> float:
-    """The lr at a frame count: constant, or linear from cfg.lr to 0 at total_steps."""
+    """The lr at a frame count: constant, or linear from cfg.lr to 0 at total_frames."""
     if cfg.lr_schedule == "constant":
         return cfg.lr
-    return cfg.lr * max(0.0, 1.0 - frames / cfg.total_steps)
+    return cfg.lr * max(0.0, 1.0 - frames / cfg.total_frames)
 
 
 def flat_state(saved: dict) -> dict:

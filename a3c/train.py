@@ -62,7 +62,7 @@ def prepare(argv: list[str], world_size: int):
             f"--resume: {path} is for observations {tuple(state['obs_shape'])} and {state['n_actions']} actions, "
             f"this run's config gives {tuple(obs_shape)} and {n_actions}"
         )
-    config.write_config(cfg, Path(cfg.run_dir), world_size, resumed_at=int(state["global_step"]), changes=changes)
+    config.write_config(cfg, Path(cfg.run_dir), world_size, resumed_at=int(state["frames"]), changes=changes)
     return cfg, state, changes
 
 
@@ -90,8 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             error = f"exit {e.code}"
     # A refusal on rank 0 must stop the workers too, before any of them starts an env. The config itself is
     # small and goes with it, so workers use exactly what rank 0 decided (the saved one, on --resume).
-    error, data, start_step = world.bcast(
-        (error, cfg.to_dict() if cfg else None, int(state["global_step"]) if state else 0), root=0
+    error, data, start_frame = world.bcast(
+        (error, cfg.to_dict() if cfg else None, int(state["frames"]) if state else 0), root=0
     )
     if error:
         if quiet or error.startswith("exit "):
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     if world.rank != 0:
         from a3c.worker import run_worker
 
-        return run_worker(cfg, world, stop, start_step)
+        return run_worker(cfg, world, stop, start_frame)
 
     from pathlib import Path
 
@@ -115,13 +115,13 @@ def main(argv: list[str] | None = None) -> int:
     master = Master(cfg, world, run_dir, stop, resume=state)
     if state is not None:
         said = ", ".join(f"{k} {v['was']} -> {v['now']}" for k, v in changes.items()) or "no option changed"
-        print(f"a3c: resuming {run_dir} at frame {start_step:,} ({said})", flush=True)
-        master.monitor.note("resume", f"resumed at frame {start_step}: {said}", start_step)
+        print(f"a3c: resuming {run_dir} at frame {start_frame:,} ({said})", flush=True)
+        master.monitor.note("resume", f"resumed at frame {start_frame}: {said}", start_frame)
     print(f"a3c: {world.size - 1} workers, run dir {run_dir}", flush=True)
     summary = master.run()
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(
-        f"done: {summary['global_step']:,} frames in {summary['wall_seconds']:.0f} s "
+        f"done: {summary['frames']:,} frames in {summary['wall_seconds']:.0f} s "
         f"({summary['fps']:.0f} fps), {summary['updates']:,} updates, "
         f"rank 0 CPU {100 * summary['master_cpu_share']:.1f}%, "
         f"last.pt in {run_dir / 'checkpoints'}",

@@ -138,9 +138,9 @@ class DormantUnits:
 class Rollout:
     """One worker's env, model and message buffers."""
 
-    def __init__(self, cfg: Config, rank: int, start_step: int = 0):
+    def __init__(self, cfg: Config, rank: int, start_frame: int = 0):
         self.cfg = cfg
-        self.key = (cfg.seed, rank, start_step)
+        self.key = (cfg.seed, rank, start_frame)
         self.seed = worker_seed(*self.key)
         torch.manual_seed(self.seed)
         self.env = envs.make_env_from_config(cfg)()
@@ -258,10 +258,10 @@ def injected_faults(rank: int) -> dict[str, int]:
     return faults
 
 
-def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_step: int = 0) -> int:
+def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int = 0) -> int:
     """Roll out and send gradients until rank 0 says stop; returns the process exit code."""
     torch.set_num_threads(1)
-    worker = Rollout(cfg, world.rank, start_step)
+    worker = Rollout(cfg, world.rank, start_frame)
     faults = injected_faults(world.rank)
     poll, rollouts, failures, reported = cfg.poll_interval, 0, 0, 0
     stopped_at = []

@@ -32,7 +32,7 @@ ranks_of() {
     done
 }
 
-common=(--total-steps 100000000 --checkpoint-interval 2 --log-interval 0.2)
+common=(--total-frames 100000000 --checkpoint-interval 2 --log-interval 0.2)
 ok=0 resumed=0 bad_load=0 slow=0 orphans=0 lost_total=0
 printf '%-5s %-8s %12s %12s %10s %8s\n' kill victim reached saved lost ended_s
 for ((k = 1; k <= kills; k++)); do
@@ -58,7 +58,7 @@ for ((k = 1; k <= kills; k++)); do
     sleep 0.5
     left=$(pgrep -f "a3c.train .*$run_dir" | wc -l)
     [ "$left" -gt 0 ] && { orphans=$((orphans + 1)); pkill -9 -f "a3c.train .*$run_dir"; }
-    if saved=$("$py" -c "from a3c.checkpoint import load; print(load('$run_dir/checkpoints/last.pt')['global_step'])" 2>&1); then
+    if saved=$("$py" -c "from a3c.checkpoint import load; print(load('$run_dir/checkpoints/last.pt')['frames'])" 2>&1); then
         ok=$((ok + 1))
         lost=$(( ${reached:-0} - saved )); [ "$lost" -lt 0 ] && lost=0
         lost_total=$((lost_total + lost))

@@ -23,7 +23,7 @@ def make_state(cfg=None, n_actions=4, seed=0):
     state = {
         "model": model.state_dict(),
         "optimizer": optimizer.state_dict(),
-        "global_step": 1234,
+        "frames": 1234,
         "updates": 5,
         "config": cfg.to_dict(),
         "obs_shape": [4, 96, 96],
@@ -37,7 +37,7 @@ def test_round_trip_keeps_parameters_and_actions(tmp_path):
     path = tmp_path / "last.pt"
     checkpoint.save(path, state)
     raw = torch.load(path, weights_only=True)  # a plain dict, as promised
-    assert raw["global_step"] == 1234 and raw["updates"] == 5
+    assert raw["frames"] == 1234 and raw["updates"] == 5
     cfg, loaded, _ = checkpoint.load_model(path)
     assert cfg == Config(lr=1e-3)
     for (k, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
@@ -60,7 +60,7 @@ def test_failed_write_keeps_old_checkpoint(tmp_path, monkeypatch):
 
     monkeypatch.setattr(torch, "save", disk_full)
     with pytest.raises(OSError):
-        checkpoint.save(path, {**state, "global_step": 9999})
+        checkpoint.save(path, {**state, "frames": 9999})
     assert path.read_bytes() == good
     assert os.listdir(tmp_path) == ["last.pt"]
 
@@ -113,3 +113,12 @@ def test_other_network_shape_or_action_set_refused(tmp_path):
     checkpoint.save(path, state)
     with pytest.raises(CheckpointError, match="do not fit"):
         checkpoint.load_model(path)
+
+
+def test_a_checkpoint_from_before_the_frames_rename_loads_with_its_frames(tmp_path):
+    _, state = make_state()
+    state["global_step"] = state.pop("frames")
+    path = tmp_path / "old.pt"
+    checkpoint.save(path, state)
+    loaded = checkpoint.load(path)
+    assert loaded["frames"] == 1234 and "global_step" not in loaded

@@ -44,7 +44,7 @@ def test_cli_sets_fields():
         (["--n-steps", "0"], "--n-steps"),
         (["--lr", "-1e-3"], "--lr"),
         (["--lr", "nan"], "--lr"),
-        (["--total-steps", "0"], "--total-steps"),
+        (["--total-frames", "0"], "--total-frames"),
         (["--max-grad-norm", "0"], "--max-grad-norm"),
         (["--entropy-coef", "-0.1"], "--entropy-coef"),
         (["--action-repeat", "0"], "--action-repeat"),
@@ -99,24 +99,24 @@ def test_given_options_are_only_those_on_the_command_line():
 
 
 def test_resume_keeps_the_saved_config_and_records_what_changed(tmp_path):
-    write_config(Config(lr=5e-4, total_steps=1000, hidden_size=64), tmp_path, world_size=3)
+    write_config(Config(lr=5e-4, total_frames=1000, hidden_size=64), tmp_path, world_size=3)
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "last.pt").write_bytes(b"")
-    cfg, changes = resumed_config(tmp_path, {"total_steps": 5000, "lr": 5e-4, "resume": str(tmp_path)})
-    assert cfg.lr == 5e-4 and cfg.hidden_size == 64 and cfg.total_steps == 5000
+    cfg, changes = resumed_config(tmp_path, {"total_frames": 5000, "lr": 5e-4, "resume": str(tmp_path)})
+    assert cfg.lr == 5e-4 and cfg.hidden_size == 64 and cfg.total_frames == 5000
     assert cfg.resume == cfg.run_dir == str(tmp_path)
-    assert changes == {"total_steps": {"was": 1000, "now": 5000}}  # lr was given but did not change
+    assert changes == {"total_frames": {"was": 1000, "now": 5000}}  # lr was given but did not change
     with pytest.raises(ConfigError, match="--frame-stack cannot change on --resume"):
         resumed_config(tmp_path, {"frame_stack": 2})
     write_config(cfg, tmp_path, world_size=3, resumed_at=700, changes=changes)
     saved = json.loads((tmp_path / "config.json").read_text())
-    assert saved["config"]["total_steps"] == 5000 and saved["resumes"][0]["global_step"] == 700
+    assert saved["config"]["total_frames"] == 5000 and saved["resumes"][0]["frames"] == 700
     assert saved["resumes"][0]["seeds"] == {"1": worker_seed(1, 1, 700), "2": worker_seed(1, 2, 700)}
     assert worker_seed(1, 1, 700) != worker_seed(1, 1)  # a resumed run does not replay its first episodes
 
 
 def test_one_rank_is_a_clear_refusal(mpirun):
-    result = mpirun(1, "-m", "a3c.train", "--total-steps", "100", timeout=120)
+    result = mpirun(1, "-m", "a3c.train", "--total-frames", "100", timeout=120)
     assert result.returncode == 2 and "needs at least 2 MPI ranks" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
 
@@ -185,3 +185,13 @@ def test_a_run_dir_that_cannot_be_created_is_refused_before_any_rank_starts(tmp_
         check_run_dir(tmp_path / "file" / "run")
     check_run_dir(tmp_path / "a" / "b" / "run")  # can be made: accepted, and nothing is left behind
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_options_renamed_since_keep_their_old_names():
+    """--total-steps counted frames under a name that said steps; it is --total-frames now, and the old flag
+    and an old config.json's key still mean it."""
+    assert parse_args(["--total-steps", "1234"]).total_frames == 1234
+    assert parse_args(["--total-frames", "1234"]).total_frames == 1234
+    saved = Config().to_dict()
+    saved["total_steps"] = saved.pop("total_frames") + 1
+    assert Config.from_dict(saved).total_frames == Config().total_frames + 1

@@ -20,13 +20,13 @@ TAGS = {
 
 def test_train_then_evaluate(mpirun, tmp_path):
     run_dir = tmp_path / "run"
-    args = f"--total-steps 2200 --run-dir {run_dir} --log-interval 1 --seed 3 --return-window 1".split()
+    args = f"--total-frames 2200 --run-dir {run_dir} --log-interval 1 --seed 3 --return-window 1".split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "done:" in result.stdout
 
     cfg, model, state = load_model(run_dir / "checkpoints" / "last.pt")
-    assert state["global_step"] >= 2200 and state["updates"] > 0
+    assert state["frames"] >= 2200 and state["updates"] > 0
     torch.manual_seed(cfg.seed)  # rank 0 builds the initial network from this seed
     initial = build_model(cfg, tuple(state["obs_shape"]), state["n_actions"])
     assert any(not torch.equal(a, b) for a, b in zip(model.state_dict().values(), initial.state_dict().values()))
@@ -35,9 +35,9 @@ def test_train_then_evaluate(mpirun, tmp_path):
 
     config = json.loads((run_dir / "config.json").read_text())
     seeds = {"1": worker_seed(3, 1), "2": worker_seed(3, 2)}
-    assert config["config"]["total_steps"] == 2200 and config["seeds"]["workers"] == seeds
+    assert config["config"]["total_frames"] == 2200 and config["seeds"]["workers"] == seeds
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["global_step"] == state["global_step"]
+    assert summary["frames"] == state["frames"]
     assert 0 <= summary["master_cpu_share"] <= 1
 
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 0})
@@ -45,7 +45,7 @@ def test_train_then_evaluate(mpirun, tmp_path):
     assert TAGS <= set(events.Tags()["scalars"]), set(events.Tags()["scalars"])
     assert "losses/grad_norm_hist" in events.Tags()["histograms"]
     steps = [e.step for e in events.Scalars("charts/episodic_return")]
-    assert steps == sorted(steps) and steps[-1] <= state["global_step"]
+    assert steps == sorted(steps) and steps[-1] <= state["frames"]
     documented = (Path(__file__).parents[1] / "docs" / "monitoring.md").read_text()
     written = set(events.Tags()["scalars"]) | set(events.Tags()["histograms"])
     assert not {tag for tag in written if f"`{tag}`" not in documented}, "tags missing from docs/monitoring.md"

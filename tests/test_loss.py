@@ -27,7 +27,7 @@ def test_loss_value_and_gradient_by_hand():
     assert float(policy_loss) == pytest.approx(policy, rel=1e-12)  # (0.693147 + 2.126928) / 2 = 1.410038
     assert float(value_loss) == pytest.approx(1.0, rel=1e-12)
     assert float(entropy) == pytest.approx(ent, rel=1e-12)  # (0.693147 + 0.365334) / 2 = 0.529241
-    assert float(loss) == pytest.approx(policy + 0.5 * 1.0 - 0.01 * ent, rel=1e-12)
+    assert float(loss.detach()) == pytest.approx(policy + 0.5 * 1.0 - 0.01 * ent, rel=1e-12)
 
     p = torch.softmax(logits.detach(), -1)
     adv = returns - values.detach()

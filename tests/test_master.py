@@ -37,9 +37,9 @@ def gradient(m: Master, i: int, values, version=None) -> None:
 
 
 def test_the_linear_schedule_falls_to_zero_at_the_budget_and_stays_there():
-    cfg = Config(lr=1e-3, total_steps=1000)
+    cfg = Config(lr=1e-3, total_frames=1000)
     assert [learning_rate(cfg, f) for f in (0, 250, 500, 1000, 1500)] == pytest.approx([1e-3, 7.5e-4, 5e-4, 0, 0])
-    constant = Config(lr=1e-3, total_steps=1000, lr_schedule="constant")
+    constant = Config(lr=1e-3, total_frames=1000, lr_schedule="constant")
     assert learning_rate(constant, 900) == 1e-3
 
 

@@ -193,9 +193,9 @@ def test_leaky_relu_passes_a_gradient_where_relu_passes_none():
 
 def test_configs_saved_before_the_activation_option_were_relu():
     saved = Config(lr=1e-3).to_dict()
-    del saved["activation"], saved["norm"]
+    del saved["activation"], saved["norm"], saved["torso"]
     loaded = Config.from_dict(saved)
-    assert (loaded.activation, loaded.norm) == ("relu", "none")
+    assert (loaded.activation, loaded.norm, loaded.torso) == ("relu", "none", "shared")
 
 
 def test_layer_norm_keeps_half_the_dense_units_firing_when_every_pre_activation_is_negative():
@@ -227,3 +227,23 @@ def test_update_clip_bounds_a_surprise_step_and_leaves_ordinary_ones(compiled):
     expected = [-0.02, -0.01 * 0.5 / (0.9925**0.5 + 1e-5), 0.02]
     assert param.tolist() == pytest.approx(expected, rel=1e-6)
     assert optimizer.state[param]["square_avg"].tolist() == pytest.approx([1.24, 0.9925, 1.24], rel=1e-6)
+
+
+def test_a_separate_torso_keeps_the_value_error_out_of_the_policys_features():
+    """With torso="separate", a loss on the value alone gives the policy's torso and dense layer no gradient,
+    and a loss on the policy alone gives the value's none; shared, the value reaches the shared torso."""
+    obs = torch.randint(0, 256, (3, 4, 48, 48), dtype=torch.uint8)
+    for torso in ("shared", "separate"):
+        torch.manual_seed(0)
+        model = ActorCritic((4, 48, 48), 4, hidden_size=16, torso=torso)
+        model(obs)[1].sum().backward()
+        policy_side = [p.grad for p in [*model.torso.parameters(), *model.dense.parameters()]]
+        reached = any(g is not None and g.abs().sum() > 0 for g in policy_side)
+        assert reached is (torso == "shared")
+        if torso == "separate":
+            model.zero_grad()
+            model(obs)[0].sum().backward()
+            assert all(p.grad is None or not p.grad.any() for p in model.critic_features.parameters())
+            assert num_parameters(model) == 2 * num_parameters(ActorCritic((4, 48, 48), 4, hidden_size=16)) - (
+                16 * 4 + 4 + 16 + 1
+            )  # two torsos and dense layers, one of each head

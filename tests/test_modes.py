@@ -7,7 +7,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 
 def train(mpirun, ranks, run_dir, *options):
-    args = ["--total-steps", "1600", "--run-dir", str(run_dir), "--log-interval", "1", *options]
+    args = ["--total-frames", "1600", "--run-dir", str(run_dir), "--log-interval", "1", *options]
     result = mpirun(ranks, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return json.loads((run_dir / "summary.json").read_text())
@@ -22,7 +22,7 @@ def test_sync_mode_is_lock_step_and_deterministic(mpirun, tmp_path):
     other = train(mpirun, 4, tmp_path / "c", "--mode", "sync", "--seed", "6")
     assert first["updates"] > 5 and first["gradients"] == 3 * first["updates"]
     assert first["lag_max"] == 0
-    assert (again["updates"], again["global_step"]) == (first["updates"], first["global_step"])
+    assert (again["updates"], again["frames"]) == (first["updates"], first["frames"])
     assert again["params_sha256"] == first["params_sha256"]
     assert other["params_sha256"] != first["params_sha256"]
 
@@ -34,7 +34,7 @@ def test_async_lag_is_measured_and_stale_gradients_dropped(mpirun, tmp_path):
     s = train(mpirun, 5, run_dir, "--max-lag", "1")
     assert s["lag_mean"] > 1 and s["lag_max"] > 1
     assert s["lag_dropped"] > 0 and s["updates"] == s["gradients"] - s["lag_dropped"]
-    assert s["global_step"] >= 1600 and s["lag_scaled"] == 0
+    assert s["frames"] >= 1600 and s["lag_scaled"] == 0
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 0})
     events.Reload()
     assert "policy/lag_hist" in events.Tags()["histograms"]

@@ -63,7 +63,7 @@ class Job:
             status = json.loads((self.run_dir / "status.json").read_text())
         except (OSError, ValueError):
             return 0
-        return status["global_step"] if status["time"] >= self.started else 0
+        return status["frames"] if status["time"] >= self.started else 0
 
     def wait_for_frames(self, n: int, timeout: float = 120) -> None:
         deadline = time.monotonic() + timeout
@@ -119,29 +119,29 @@ def scalars(run_dir, tag) -> list[tuple[int, float]]:
 
 def test_resume_continues_where_the_signal_stopped_it(tmp_path):
     whole, split = tmp_path / "whole", tmp_path / "split"
-    uninterrupted = train(whole, "--total-steps", "4000")
+    uninterrupted = train(whole, "--total-frames", "4000")
     assert uninterrupted.wait() == 0, uninterrupted.output[-3000:]
 
-    first = train(split, "--total-steps", "4000")
+    first = train(split, "--total-frames", "4000")
     first.wait_for_frames(1000)
     os.kill(first.proc.pid, signal.SIGUSR1)  # what mpirun.sh sends on Ctrl-C; mpirun forwards it
     assert first.wait(timeout=30) == 128 + signal.SIGUSR1, first.output[-3000:]
     stopped = checkpoint.load(split / "checkpoints" / "last.pt")
     cfg, model, _ = checkpoint.load_model(split / "checkpoints" / "last.pt")
-    step = stopped["global_step"]
+    step = stopped["frames"]
     assert 1000 <= step < 4000 and step % 100 == 0
 
     second = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(split), "--log-interval", "0.5"), split)
     assert second.wait() == 0, second.output[-3000:]
     resumed = summary(split)
-    # global_step carries on from the checkpoint, the first parameters sent are the saved ones ...
-    assert resumed["start_step"] == step and f"resuming {split} at frame {step:,}" in second.output
+    # frames carries on from the checkpoint, the first parameters sent are the saved ones ...
+    assert resumed["start_frame"] == step and f"resuming {split} at frame {step:,}" in second.output
     assert resumed["start_params_sha256"] == checkpoint.model_digest(model)
     assert resumed["updates"] > stopped["updates"]
     # ... and the run ends where the uninterrupted one did, with the same config in force.
-    assert resumed["global_step"] == summary(whole)["global_step"] == 4000
+    assert resumed["frames"] == summary(whole)["frames"] == 4000
     saved = json.loads((split / "config.json").read_text())
-    assert saved["config"]["total_steps"] == 4000 and saved["resumes"][0]["global_step"] == step
+    assert saved["config"]["total_frames"] == 4000 and saved["resumes"][0]["frames"] == step
     # The linear lr picks up at the checkpoint's frame, not at the start: at every logged frame f of both
     # parts it is lr * (1 - f / 4000), as in one uninterrupted run.
     logged = scalars(split, "charts/learning_rate")
@@ -159,7 +159,7 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
 def test_mpirun_sh_stops_in_order_on_ctrl_c_and_term(tmp_path, sig, code):
     run_dir = tmp_path / "run"
     job = Job(
-        [str(ROOT / "mpirun.sh"), "--run-dir", str(run_dir), "--total-steps", "200000", *FAST],
+        [str(ROOT / "mpirun.sh"), "--run-dir", str(run_dir), "--total-frames", "200000", *FAST],
         run_dir,
         env=launcher_env(),
     )
@@ -169,20 +169,20 @@ def test_mpirun_sh_stops_in_order_on_ctrl_c_and_term(tmp_path, sig, code):
     assert job.wait(timeout=30) == code, job.output[-3000:]
     assert time.monotonic() - sent < 10
     state = checkpoint.load(run_dir / "checkpoints" / "last.pt")
-    assert state["global_step"] >= 1000 and "last.pt written at frame" in job.output
+    assert state["frames"] >= 1000 and "last.pt written at frame" in job.output
     assert leftovers(run_dir) == []
 
 
 def test_plain_mpirun_term_still_leaves_a_fresh_checkpoint(tmp_path):
     """mpirun kills every rank within ~0.5 s of its own SIGTERM; rank 0 writes last.pt before that."""
     run_dir = tmp_path / "run"
-    job = train(run_dir, "--total-steps", "200000")
+    job = train(run_dir, "--total-frames", "200000")
     job.wait_for_frames(1500)
     sent = time.monotonic()
     job.proc.send_signal(signal.SIGTERM)
     assert job.wait(timeout=30) != 0
     assert time.monotonic() - sent < 10
-    assert checkpoint.load(run_dir / "checkpoints" / "last.pt")["global_step"] >= 1500
+    assert checkpoint.load(run_dir / "checkpoints" / "last.pt")["frames"] >= 1500
     assert leftovers(run_dir) == []
 
 
@@ -190,7 +190,7 @@ def test_kill_9_of_any_rank_at_any_moment_leaves_a_loadable_checkpoint(tmp_path)
     """Three kills of a random rank at a random moment, with checkpoints written every 0.2 s so that kills
     land mid-write too; after each the job is gone within 15 s and last.pt loads. Then the run resumes to the end."""
     run_dir, rng = tmp_path / "run", random.Random(11)
-    job, step = train(run_dir, "--total-steps", "6000", "--checkpoint-interval", "0.2"), 0
+    job, step = train(run_dir, "--total-frames", "6000", "--checkpoint-interval", "0.2"), 0
     for _ in range(3):
         job.wait_for_frames(step + 300)
         time.sleep(rng.uniform(0, 0.5))
@@ -201,31 +201,31 @@ def test_kill_9_of_any_rank_at_any_moment_leaves_a_loadable_checkpoint(tmp_path)
         assert job.wait(timeout=30) != 0
         assert time.monotonic() - killed < 15
         assert leftovers(run_dir) == []
-        step = checkpoint.load(run_dir / "checkpoints" / "last.pt")["global_step"]
+        step = checkpoint.load(run_dir / "checkpoints" / "last.pt")["frames"]
         job = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--checkpoint-interval", "0.2"), run_dir)
     assert job.wait() == 0, job.output[-3000:]
-    assert summary(run_dir)["global_step"] == 6000
+    assert summary(run_dir)["frames"] == 6000
     assert not list((run_dir / "checkpoints").glob(".*.tmp*"))  # a killed writer's temp file is cleaned up
 
 
 def test_max_restarts_rides_through_a_crash(tmp_path):
     run_dir = tmp_path / "run"
-    cmd = [str(ROOT / "mpirun.sh"), "--max-restarts", "1", "--run-dir", str(run_dir), "--total-steps", "4000", *FAST]
+    cmd = [str(ROOT / "mpirun.sh"), "--max-restarts", "1", "--run-dir", str(run_dir), "--total-frames", "4000", *FAST]
     job = Job(cmd, run_dir, env=launcher_env())
     job.wait_for_frames(1000)
     os.kill(ranks_of(run_dir)[-1], signal.SIGKILL)
     assert job.wait() == 0, job.output[-3000:]
     assert "restart 1 of 1: --resume" in job.output
-    assert summary(run_dir)["global_step"] == 4000
+    assert summary(run_dir)["frames"] == 4000
     assert len(json.loads((run_dir / "config.json").read_text())["resumes"]) == 1
 
 
 def test_nan_gradient_is_rejected_and_the_worker_carries_on(tmp_path):
     run_dir = tmp_path / "run"
-    job = train(run_dir, "--total-steps", "3000", env=dict(mpi_env(), A3C_FAULT="nan_gradient:1:3"))
+    job = train(run_dir, "--total-frames", "3000", env=dict(mpi_env(), A3C_FAULT="nan_gradient:1:3"))
     assert job.wait() == 0, job.output[-3000:]
     result = summary(run_dir)
-    assert result["rejected_gradients"] == 1 and result["global_step"] == 3000
+    assert result["rejected_gradients"] == 1 and result["frames"] == 3000
     assert scalars(run_dir, "health/rejected_gradients")[-1][1] == 1
     _, model, _ = checkpoint.load_model(run_dir / "checkpoints" / "last.pt")
     assert all(torch.isfinite(p).all() for p in model.parameters())
@@ -233,15 +233,15 @@ def test_nan_gradient_is_rejected_and_the_worker_carries_on(tmp_path):
 
 def test_env_exception_rebuilds_the_env_once_then_carries_on(tmp_path):
     run_dir = tmp_path / "run"
-    job = train(run_dir, "--total-steps", "3000", env=dict(mpi_env(), A3C_FAULT="env_error:2:4"))
+    job = train(run_dir, "--total-frames", "3000", env=dict(mpi_env(), A3C_FAULT="env_error:2:4"))
     assert job.wait() == 0, job.output[-3000:]
     assert "injected env failure" in job.output and "Traceback" in job.output  # the worker shows what broke
-    assert summary(run_dir)["env_restarts"] == 1 and summary(run_dir)["global_step"] == 3000
+    assert summary(run_dir)["env_restarts"] == 1 and summary(run_dir)["frames"] == 3000
 
 
 def test_env_that_keeps_failing_ends_the_job_cleanly_with_a_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    job = train(run_dir, "--total-steps", "200000", env=dict(mpi_env(), A3C_FAULT="env_error:1:0"))
+    job = train(run_dir, "--total-frames", "200000", env=dict(mpi_env(), A3C_FAULT="env_error:1:0"))
     assert job.wait(timeout=120) == 3, job.output[-3000:]
     assert "env failed 3 times in a row" in job.output
     checkpoint.load(run_dir / "checkpoints" / "last.pt")
@@ -255,7 +255,7 @@ def test_collapse_guard_rolls_back_to_best_and_gives_up_after_max_rollbacks(tmp_
     run_dir = tmp_path / "run"
     job = train(
         run_dir,
-        *("--total-steps", "12000", "--return-window", "2", "--collapse-drop", "0.5", "--max-rollbacks", "1"),
+        *("--total-frames", "12000", "--return-window", "2", "--collapse-drop", "0.5", "--max-rollbacks", "1"),
     )
     assert job.wait() == 0, job.output[-3000:]
     rollbacks = summary(run_dir)["rollbacks"]
@@ -334,7 +334,7 @@ def test_resume_refuses_a_bad_checkpoint_in_one_line(mpirun, tmp_path, make, mes
 
 def test_resume_refuses_another_network(tmp_path):
     run_dir = tmp_path / "run"
-    assert train(run_dir, "--total-steps", "200", "--hidden-size", "64").wait() == 0
+    assert train(run_dir, "--total-frames", "200", "--hidden-size", "64").wait() == 0
     for argv, message in [
         (["--resume", str(run_dir), "--hidden-size", "128"], "--hidden-size cannot change on --resume"),
         (["--resume", str(run_dir), "--action-set", "stock5"], "--action-set cannot change on --resume"),
@@ -347,7 +347,7 @@ def test_resume_refuses_another_network(tmp_path):
         assert result.returncode == 2 and message in result.stderr, (argv, result.stderr)
     # A last.pt from another network, copied into this run, is caught before training starts.
     other = tmp_path / "other"
-    assert train(other, "--total-steps", "200").wait() == 0
+    assert train(other, "--total-frames", "200").wait() == 0
     (run_dir / "checkpoints" / "last.pt").write_bytes((other / "checkpoints" / "last.pt").read_bytes())
     job = Job(mpirun_cmd(2, "-m", "a3c.train", "--resume", str(run_dir)), run_dir)
     assert job.wait() == 2 and "holds a network with --hidden-size 256" in job.output, job.output
@@ -358,13 +358,13 @@ def test_full_disk_keeps_the_previous_checkpoint(tmp_path):
     import resource
 
     run_dir = tmp_path / "run"
-    assert train(run_dir, "--total-steps", "200").wait() == 0
+    assert train(run_dir, "--total-frames", "200").wait() == 0
     before = (run_dir / "checkpoints" / "last.pt").read_bytes()
 
     def small_disk():
         resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
 
-    cmd = mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--total-steps", "600")
+    cmd = mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--total-frames", "600")
     job = Job(cmd, run_dir, preexec_fn=small_disk)
     assert job.wait() == 4, job.output[-3000:]
     assert "could not write last.pt" in job.output and "the previous one is intact" in job.output

@@ -66,7 +66,7 @@ def message_bytes(gradients: int, n_params: int) -> int:
 
 def test_a_run_and_its_resume_travel_over_tcp_only(tmp_path):
     run_dir = tmp_path / "tcp"
-    first, received = train_watching_sockets(run_dir, "--transport", "tcp", "--total-steps", "2000")
+    first, received = train_watching_sockets(run_dir, "--transport", "tcp", "--total-frames", "2000")
     assert first.proc.returncode == 0, first.output[-3000:]
     n_params = sum(t.numel() for t in checkpoint.load(run_dir / "checkpoints" / "last.pt")["model"].values())
     done = summary(run_dir)
@@ -80,11 +80,11 @@ def test_a_run_and_its_resume_travel_over_tcp_only(tmp_path):
     assert received > 0.7 * message_bytes(done["gradients"], n_params), (received, done["gradients"])
 
     second, received = train_watching_sockets(
-        run_dir, "--transport", "tcp", "--resume", str(run_dir), "--total-steps", "3000"
+        run_dir, "--transport", "tcp", "--resume", str(run_dir), "--total-frames", "3000"
     )
     assert second.proc.returncode == 0, second.output[-3000:]
     resumed = summary(run_dir)
-    assert resumed["start_step"] == done["global_step"] and resumed["global_step"] == 3000
+    assert resumed["start_frame"] == done["frames"] and resumed["frames"] == 3000
     assert resumed["start_params_sha256"] == checkpoint.model_digest(saved)  # it went on from the saved weights
     assert resumed["updates"] > done["updates"]
     assert received > 0.7 * message_bytes(resumed["gradients"], n_params)
@@ -94,7 +94,7 @@ def test_the_default_transport_puts_the_messages_elsewhere(tmp_path):
     """The control: the same measurement on a default run finds only Open MPI's own small control traffic,
     so the byte count above cannot come from something other than the messages."""
     run_dir = tmp_path / "default"
-    job, received = train_watching_sockets(run_dir, "--total-steps", "2000")
+    job, received = train_watching_sockets(run_dir, "--total-frames", "2000")
     assert job.proc.returncode == 0, job.output[-3000:]
     n_params = sum(t.numel() for t in checkpoint.load(run_dir / "checkpoints" / "last.pt")["model"].values())
     assert received < 0.05 * message_bytes(summary(run_dir)["gradients"], n_params)

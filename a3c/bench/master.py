@@ -40,7 +40,7 @@ def parts(master, repeats: int = 200) -> dict:
     ops_param.grad = torch_param.grad = grad_t
     steps = {
         "check_ms": lambda: master.finite(0),
-        "optimizer_step_ms": lambda: master.step(grad_t, 1e-9),  # tiny lr: weights stay put
+        "optimizer_step_ms": lambda: master.update(grad_t, 1e-9),  # tiny lr: weights stay put
         "copy_params_ms": lambda: link.outbox.payload.__setitem__(slice(None), master.params),
         "torch_ops_step_ms": ops.step,
         "torch_optimizer_step_ms": theirs.step,
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
         return 2
     cfg = Config(
         lr=BASE_LR,
-        total_steps=80 * args.gradients,
+        total_frames=80 * args.gradients,
         collapse_drop=0.0,
         checkpoint_interval=1e6,
         log_interval=1e6,

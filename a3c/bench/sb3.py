@@ -53,7 +53,7 @@ def run_a3c(out: Path, seconds: float, cores: int) -> dict:
         raise RuntimeError(f"A3C run failed with exit code {rc}; see {out / 'a3c.log'}")
     result = json.loads((run_dir / "summary.json").read_text())
     return {
-        "frames": result["global_step"],
+        "frames": result["frames"],
         "seconds": time.monotonic() - start,
         "model": run_dir / "checkpoints/last.pt",
     }

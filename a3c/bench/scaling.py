@@ -62,7 +62,7 @@ def alone(n: int, seconds: float) -> dict:
 
 
 def trainer(n: int, frames: int, run_dir: Path, options: list[str]) -> dict:
-    cmd = [str(ROOT / "mpirun.sh"), "-n", str(n + 1), "--run-dir", str(run_dir), "--total-steps", str(frames)]
+    cmd = [str(ROOT / "mpirun.sh"), "-n", str(n + 1), "--run-dir", str(run_dir), "--total-frames", str(frames)]
     cmd += ["--lr-schedule", "constant", "--log-interval", "5", "--checkpoint-interval", "1e6", *options]
     log = run_dir.with_suffix(".log")
     with open(log, "w") as out:
@@ -117,7 +117,7 @@ def main(argv=None) -> int:
             "efficiency": s["fps"] / solo["fps"],
             **{k: s[k] for k in ("lag_mean", "lag_max", "master_busy_share", "master_ms_per_gradient")},
             "master_cpu_ms_per_gradient": s["master_cpu_ms_per_gradient"],
-            "frames": s["global_step"],
+            "frames": s["frames"],
         }
         rows.append(row)
         print(

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
                 s = trainer(n, args.frames, run_dir, options)
                 fps[transport].append(s["fps"])
                 if transport == "tcp":
-                    gradients_per_s.append(s["fps"] * s["gradients"] / max(s["global_step"], 1) / n)
+                    gradients_per_s.append(s["fps"] * s["gradients"] / max(s["frames"], 1) / n)
         shm, tcp = statistics.median(fps["auto"]), statistics.median(fps["tcp"])
         per_worker = statistics.median(gradients_per_s)
         row = {

@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     for path, model, state in rows:
         r = unit_report(model, obs)
         alive = " ".join(f"{a:.2f}" for a in r["alive"])
-        step = state.get("global_step", 0)
+        step = state.get("frames", 0)
         print(f"{step:>10,} {alive:>24} {r['entropy']:8.2f} {r['policy_spread']:7.2f} {r['value_mean']:7.1f}  {path}")
     return 0
 

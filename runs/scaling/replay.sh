@@ -18,6 +18,6 @@ saved = json.load(open(sys.argv[1]))
 saved["config"]["run_dir"], saved["resumes"] = sys.argv[2], []
 json.dump(saved, open(sys.argv[2] + "/config.json", "w"), indent=2)
 PY
-start=$(.venv/bin/python -c "import torch, sys; print(torch.load(sys.argv[1], weights_only=True)['global_step'])" "$dir/checkpoints/last.pt")
-setsid nohup ./mpirun.sh -n "$n" --resume "$dir" --collapse-drop 0 --total-steps $((start + frames)) "$@" \
+start=$(.venv/bin/python -c "import sys; from a3c.checkpoint import load; print(load(sys.argv[1])['frames'])" "$dir/checkpoints/last.pt")
+setsid nohup ./mpirun.sh -n "$n" --resume "$dir" --collapse-drop 0 --total-frames $((start + frames)) "$@" \
   > "runs/scaling/replay/$name.log" 2>&1 &

@@ -105,6 +105,9 @@ class Config:
     activation: Literal["relu", "leaky_relu"] = "relu"
     """nonlinearity after every conv and dense layer; leaky_relu (slope 0.01 below 0) keeps a gradient where
     ReLU has none, so a unit pushed below 0 for every input can come back"""
+    policy: Literal["categorical", "beta"] = "categorical"
+    """categorical: a softmax over --action-set's discrete actions; beta: a Beta distribution over each of
+    CarRacing's own continuous steer, gas and brake (as PPO with a Beta policy; --action-set does not apply)"""
     torso: Literal["shared", "separate"] = "shared"
     """shared: the policy and value heads read one torso (the A3C paper's); separate: each has its own conv
     torso and dense layer, so the value error's gradient cannot change the features the policy reads (twice
@@ -201,7 +204,14 @@ class Config:
 
 # Options that had another name before, as config.json and the CLI may still give them: {old: now}.
 RENAMED = {"total_steps": "total_frames"}
-PREDATED = {"activation": "relu", "norm": "none", "torso": "shared", "update_clip": 0.0, "entropy_target": 0.0}
+PREDATED = {
+    "activation": "relu",
+    "norm": "none",
+    "torso": "shared",
+    "policy": "categorical",
+    "update_clip": 0.0,
+    "entropy_target": 0.0,
+}
 
 
 def flag(name: str) -> str:
@@ -264,7 +274,7 @@ def given_options(argv: list[str]) -> dict:
 
 
 # Options that decide the network's shape or its inputs and outputs: a checkpoint only fits its own.
-NETWORK_OPTIONS = ("model", "hidden_size", "frame_stack", "action_set", "torso", "norm")
+NETWORK_OPTIONS = ("model", "hidden_size", "frame_stack", "action_set", "torso", "norm", "policy")
 
 
 def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:

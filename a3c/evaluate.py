@@ -67,6 +67,7 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False):
         cfg.frame_stack,
         video_dir=str(video_dir) if video_dir else None,
         video_episodes=video_episodes,
+        policy=cfg.policy,
     )()
 
 
@@ -81,7 +82,7 @@ def actor(model, policy: str, env=None):
     def act(obs):
         with torch.no_grad():
             action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=policy == "greedy")
-        return action
+        return action[0].numpy() if action.dim() > 1 else int(action[0])
 
     return act
 
@@ -95,7 +96,7 @@ def run_episode(env, act, seed: int) -> tuple[float, int]:
     env.action_space.seed(seed)
     torch.manual_seed(seed)
     while True:
-        obs, _, terminated, truncated, info = env.step(int(act(obs)))
+        obs, _, terminated, truncated, info = env.step(act(obs))
         if terminated or truncated:
             return float(info["episode"]["r"]), int(info["episode"]["l"])
 

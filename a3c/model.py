@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 from torch import nn
-from torch.distributions import Categorical
+from torch.distributions import Beta, Categorical, Independent
+from torch.nn import functional as F
 
 # (out_channels, kernel, stride) per conv layer
 TORSOS = {
@@ -25,6 +26,27 @@ def units_fired(out: torch.Tensor) -> torch.Tensor:
     channel: at any position)."""
     positive = out.detach() > 0
     return (positive.flatten(2).any(2) if positive.dim() > 2 else positive).any(0)
+
+
+def policy_distribution(out: torch.Tensor, policy: str = "categorical"):
+    """The policy head's output as a distribution over actions.
+
+    categorical: a softmax over the discrete actions. beta: one Beta distribution per action dimension, over
+    [0, 1] (envs maps it onto CarRacing's steer, gas and brake), its two concentrations softplus + 1 so that
+    both stay above 1: the density is then unimodal and finite at the bounds, as in PPO with a Beta policy.
+    """
+    if policy == "beta":
+        alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)
+        return Independent(Beta(alpha, beta), 1)
+    return Categorical(logits=out)
+
+
+def greedy_action(out: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
+    """The action to take when not exploring: the likeliest discrete action, or the Beta policy's mean."""
+    if policy == "beta":
+        alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)
+        return alpha / (alpha + beta)
+    return out.argmax(-1)
 
 
 def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
@@ -62,8 +84,11 @@ class ActorCritic(nn.Module):
         activation="relu",
         norm: str = "none",
         torso: str = "shared",
+        policy: str = "categorical",
     ):
+        """n_actions: the discrete actions, or with policy="beta" the action's dimensions."""
         super().__init__()
+        self.policy = policy
         self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
         # separate: the value head reads features of its own, which the value error's gradient cannot move
         # under the policy (both parameter sets still travel in one flat buffer)
@@ -73,7 +98,7 @@ class ActorCritic(nn.Module):
             else None
         )
         # Small policy weights start the policy near uniform, so early exploration is not biased.
-        self.actor = orthogonal(nn.Linear(hidden_size, n_actions), 0.01)
+        self.actor = orthogonal(nn.Linear(hidden_size, n_actions * (2 if policy == "beta" else 1)), 0.01)
         self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -87,15 +112,17 @@ class ActorCritic(nn.Module):
         return self.forward(obs)[1]
 
     def get_action_and_value(self, obs: torch.Tensor, action: torch.Tensor | None = None, greedy: bool = False):
-        logits, value = self.forward(obs)
-        dist = Categorical(logits=logits)
+        out, value = self.forward(obs)
+        dist = policy_distribution(out, self.policy)
         if action is None:
-            action = logits.argmax(-1) if greedy else dist.sample()
+            action = greedy_action(out, self.policy) if greedy else dist.sample()
         return action, dist.log_prob(action), dist.entropy(), value
 
 
 def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic:
-    return ActorCritic(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso)
+    return ActorCritic(
+        obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy
+    )
 
 
 def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray) -> None:

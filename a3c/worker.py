@@ -14,7 +14,7 @@ from mpi4py import MPI
 import envs
 from a3c import comm
 from a3c.config import Config, worker_seed
-from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, units_fired
+from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, policy_distribution, units_fired
 from a3c.shutdown import StopRequest
 
 
@@ -32,14 +32,17 @@ def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.nda
     return returns
 
 
-def a3c_loss(logits, values, actions, returns, value_coef: float, entropy_coef: float, scale: float = 1.0):
+def a3c_loss(
+    logits, values, actions, returns, value_coef: float, entropy_coef: float, scale: float = 1.0, policy="categorical"
+):
     """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
 
     The advantage R_t - V(s_t) is a constant in the policy term: the critic learns only from its own loss.
     `scale` divides the advantage and the value error (so the value loss by scale**2) before they enter the
-    loss; the policy and value losses returned are the unscaled ones, in the units of the returns.
+    loss; the policy and value losses returned are the unscaled ones, in the units of the returns. `logits` is
+    the policy head's output, read by model.policy_distribution.
     """
-    dist = torch.distributions.Categorical(logits=logits)
+    dist = policy_distribution(logits, policy)
     errors = returns - values
     advantages = errors.detach()
     policy_loss = -(dist.log_prob(actions) * advantages).mean()
@@ -146,7 +149,7 @@ class Rollout:
         self.env = envs.make_env_from_config(cfg)()
         self.obs, _ = self.env.reset(seed=self.seed)
         self.env.action_space.seed(self.seed)
-        self.model = build_model(cfg, self.obs.shape, self.env.action_space.n)
+        self.model = build_model(cfg, self.obs.shape, envs.action_count(self.env.action_space))
         n = num_parameters(self.model)
         self.grad_msg = comm.GradientMessage(n)
         self.params_msg = comm.ParamsMessage(n)
@@ -172,7 +175,8 @@ class Rollout:
         """Up to n_steps agent steps; stops early at the end of an episode."""
         cfg = self.cfg
         obs = np.empty((cfg.n_steps + 1, *self.obs.shape), dtype=np.uint8)
-        actions = np.empty(cfg.n_steps, dtype=np.int64)
+        space = self.env.action_space
+        actions = np.empty((cfg.n_steps, *space.shape), dtype=np.int64 if space.shape == () else np.float32)
         rewards = np.empty(cfg.n_steps, dtype=np.float32)
         frames, episodes, terminated = 0, [], False
         t = 0
@@ -180,7 +184,9 @@ class Rollout:
             obs[t] = self.obs
             with torch.no_grad():
                 logits, _ = self.model(torch.from_numpy(self.obs[None]))
-                actions[t] = torch.distributions.Categorical(logits=logits).sample().item()
+                action = policy_distribution(logits, cfg.policy).sample()[0]
+                # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
+                actions[t] = (action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action).numpy()
             self.obs, rewards[t], terminated, truncated, info = self.env.step(actions[t])
             t += 1
             self.episode_steps += 1
@@ -222,6 +228,7 @@ class Rollout:
             cfg.value_coef,
             entropy_coef,
             scale,
+            cfg.policy,
         )
         if self.entropy_weight:
             self.entropy_weight.update(float(entropy))

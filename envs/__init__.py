@@ -43,6 +43,18 @@ class DiscreteActions(gym.ActionWrapper):
         return self.actions[int(action)]
 
 
+class UnitBoxActions(gym.ActionWrapper):
+    """Actions in [0, 1]^3, as a Beta policy gives them, onto CarRacing's (steer in [-1, 1], gas, brake)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.action_space = gym.spaces.Box(0.0, 1.0, (3,), np.float32)
+
+    def action(self, action):
+        u = np.clip(np.asarray(action, dtype=np.float64), 0.0, 1.0)  # the stock env steps in float64
+        return np.array([2.0 * u[0] - 1.0, u[1], u[2]])
+
+
 class EpisodeFrames(gym.Wrapper):
     """At an episode's end, info["episode"] = {"r": raw return, "l": frames, "t": seconds}.
 
@@ -75,8 +87,10 @@ def make_env(
     render_mode: str | None = None,
     video_dir: str | None = None,
     video_episodes: int = 3,
+    policy: str = "categorical",
 ) -> Callable[[], gym.Env]:
-    """A thunk that builds the wrapped env, so each rank builds its own after MPI has started."""
+    """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
+    takes continuous actions in [0, 1]^3 instead of action_set's discrete ones."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -86,7 +100,7 @@ def make_env(
         if video_dir:
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
         env = EpisodeFrames(env)
-        env = DiscreteActions(env, ACTION_SETS[action_set])
+        env = UnitBoxActions(env) if policy == "beta" else DiscreteActions(env, ACTION_SETS[action_set])
         if action_repeat > 1 and not fast:
             env = RepeatAction(env, action_repeat)
         env = GrayscaleObservation(env, keep_dim=False)
@@ -97,13 +111,20 @@ def make_env(
 
 
 def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
+    kwargs.setdefault("policy", getattr(cfg, "policy", "categorical"))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 
+def action_count(space: gym.Space) -> int:
+    """The number of discrete actions, or of a continuous action's dimensions."""
+    return int(space.n if isinstance(space, gym.spaces.Discrete) else space.shape[0])
+
+
 def spaces(cfg) -> tuple[tuple[int, ...], int]:
-    """(observation shape, number of actions) of the wrapped env, without resetting it."""
+    """(observation shape, number of discrete actions or of action dimensions) of the wrapped env, without
+    resetting it."""
     env = make_env_from_config(cfg)()
     try:
-        return env.observation_space.shape, int(env.action_space.n)
+        return env.observation_space.shape, action_count(env.action_space)
     finally:
         env.close()

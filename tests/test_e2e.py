@@ -73,3 +73,22 @@ def test_existing_run_dir_is_not_overwritten(mpirun, tmp_path):
     assert result.returncode == 2
     assert "already holds a run" in result.stderr and "Traceback" not in result.stderr
     assert (tmp_path / "config.json").read_text() == "{}"
+
+
+def test_a_beta_policy_trains_and_is_scored_with_continuous_actions(mpirun, tmp_path):
+    run_dir = tmp_path / "beta"
+    args = f"--policy beta --total-frames 800 --run-dir {run_dir} --log-interval 1 --seed 4".split()
+    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    cfg, model, state = load_model(run_dir / "checkpoints" / "last.pt")
+    assert cfg.policy == "beta" and state["n_actions"] == 3 and model.actor.out_features == 6
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["rejected_gradients"] == 0 and summary["updates"] > 0
+    out = tmp_path / "beta.json"
+    result = subprocess.run(
+        [sys.executable, "-m", "a3c.evaluate", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "1",
+         "--json", str(out), "--fast"],
+        capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert -150 < json.loads(out.read_text())["mean"] < 1000

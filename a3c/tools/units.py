@@ -20,7 +20,7 @@ import torch
 
 import envs
 from a3c.checkpoint import CheckpointError, load_model
-from a3c.model import hidden_layers, units_fired
+from a3c.model import greedy_action, hidden_layers, policy_distribution, units_fired
 
 
 def driven_observations(driver: Path, steps: int, seeds: list[int]) -> torch.Tensor:
@@ -34,8 +34,8 @@ def driven_observations(driver: Path, steps: int, seeds: list[int]) -> torch.Ten
         for _ in range(steps):
             frames.append(obs)
             with torch.no_grad():
-                logits, _ = model(torch.from_numpy(obs[None]))
-            obs, _, terminated, truncated, _ = env.step(torch.distributions.Categorical(logits=logits).sample().item())
+                action = model.get_action_and_value(torch.from_numpy(obs[None]))[0][0]
+            obs, _, terminated, truncated, _ = env.step(action.numpy() if action.dim() else int(action))
             if terminated or truncated:
                 break
     env.close()
@@ -51,12 +51,13 @@ def unit_report(model: torch.nn.Module, obs: torch.Tensor) -> dict:
     for h in hooks:
         h.remove()
     alive = [float(units_fired(o).float().mean()) for o in outputs]
-    probs = torch.softmax(logits, -1)
+    # what the policy does in each state: its action probabilities, or a Beta policy's mean action
+    chosen = greedy_action(logits, model.policy) if model.policy == "beta" else torch.softmax(logits, -1)
     return {
         "alive": alive,
-        "entropy": float(torch.distributions.Categorical(logits=logits).entropy().mean()),
-        # the mean over actions of each action probability's standard deviation across the observations
-        "policy_spread": float(probs.std(0).mean()),
+        "entropy": float(policy_distribution(logits, model.policy).entropy().mean()),
+        # the mean over actions (or action dimensions) of its standard deviation across the observations
+        "policy_spread": float(chosen.std(0).mean()),
         "value_mean": float(value.mean()),
     }
 

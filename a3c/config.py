@@ -128,6 +128,10 @@ class Config:
     lag_scaling: Literal["none", "inverse"] = "none"
     """async: inverse divides a gradient's learning rate by its lag, as staleness-aware async SGD does (lag 0
     and 1 keep the full step)"""
+    delay_compensation: float = 0.0
+    """async: lambda of DC-ASGD (Zheng et al. 2017, the constant variant): a gradient computed on the weights
+    w_sent is applied as g + lambda * g * g * (w_now - w_sent), a first-order correction towards the gradient
+    at the weights it is applied to; 0 = off"""
 
     # Health
     collapse_drop: float = 300.0
@@ -155,7 +159,10 @@ class Config:
             value = getattr(self, name)
             if not value > 0 or value == float("inf"):
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
-        for name in ("entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target"):
+        for name in (
+            "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
+            "delay_compensation",
+        ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1:
@@ -205,6 +212,7 @@ class Config:
 # Options that had another name before, as config.json and the CLI may still give them: {old: now}.
 RENAMED = {"total_steps": "total_frames"}
 PREDATED = {
+    "delay_compensation": 0.0,
     "activation": "relu",
     "norm": "none",
     "torso": "shared",

@@ -25,6 +25,8 @@ class Counters:
     """gradients dropped by --max-lag"""
     lag_scaled: int = 0
     """gradients applied with a smaller step by --lag-scaling inverse"""
+    delay_compensated: int = 0
+    """gradients corrected towards the current weights by --delay-compensation"""
     env_restarts: int = 0
     """worker envs rebuilt after an exception"""
     checkpoint_failures: int = 0
@@ -51,4 +53,5 @@ TAGS = {
     "checkpoint_failures": "health/checkpoint_failures",
     "lag_dropped": "policy/lag_dropped",
     "lag_scaled": "policy/lag_scaled",
+    "delay_compensated": "policy/delay_compensated",
 }

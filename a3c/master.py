@@ -45,6 +45,7 @@ class Master:
         self.links = [comm.WorkerLink(world, rank, n) for rank in range(1, world.size)]
         self.link_grads = [torch.from_numpy(link.inbox.payload) for link in self.links]
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average
+        self.drift = torch.empty_like(self.flat) if cfg.delay_compensation else None  # --delay-compensation's
         self.on_message = self.on_async if cfg.mode == "async" else self.on_sync
         self.ready: list[int] = []  # sync mode: workers whose gradient for this round is in
 
@@ -121,9 +122,21 @@ class Master:
         if cfg.max_lag and lag > cfg.max_lag:
             c.lag_dropped += 1
         elif self.finite(i):
+            if cfg.delay_compensation and lag > 0:
+                self.compensate(i)
             scale = 1.0 / lag if cfg.lag_scaling == "inverse" and lag > 1 else 1.0
             c.lag_scaled += int(scale < 1.0)
             self.update(self.link_grads[i], scale)
+
+    def compensate(self, i: int) -> None:
+        """DC-ASGD: g <- g + lambda * g * g * (w_now - w_sent), in place in the receive buffer. Worker i's send
+        buffer still holds w_sent, the weights its gradient was computed on: rank 0 refills it only when it
+        answers this gradient."""
+        grad, drift = self.link_grads[i], self.drift
+        torch.sub(self.flat, torch.from_numpy(self.links[i].outbox.payload), out=drift)
+        drift.mul_(grad).mul_(grad).mul_(self.cfg.delay_compensation)
+        grad.add_(drift)
+        self.counters.delay_compensated += 1
 
     def apply_round(self, ready: list[int]) -> None:
         """Sync mode: one update from the mean of the ready workers' gradients, summed in rank order so that

@@ -102,3 +102,21 @@ def test_the_checkpoint_holds_every_counter(tmp_path):
     assert torch.equal(torch.from_numpy(restored.params), torch.from_numpy(m.params))
     m.monitor.close()
     restored.monitor.close()
+
+
+def test_delay_compensation_corrects_a_stale_gradient_by_hand(tmp_path):
+    """DC-ASGD with lambda 0.5: a gradient of 2 computed on weights that have since moved by +0.1 becomes
+    2 + 0.5 * 2 * 2 * 0.1 = 2.2; one computed on the current weights (lag 0) stays 2."""
+    m = master(tmp_path, delay_compensation=0.5)
+    link = m.links[0]
+    link.outbox.payload[:] = m.params - np.float32(0.1)  # what was sent to worker 0, before others' updates
+    gradient(m, 0, [2.0])
+    m.compensate(0)
+    assert np.allclose(link.inbox.payload, 2.2, rtol=1e-5)
+    assert m.counters.delay_compensated == 1
+    gradient(m, 1, [2.0])
+    before = m.params.copy()
+    m.apply(1, lag=0)  # fresh: applied as it came
+    assert m.counters.delay_compensated == 1 and np.all(m.links[1].inbox.payload == 2.0)
+    assert not np.array_equal(before, m.params)
+    m.monitor.close()

@@ -14,7 +14,8 @@ class Counters:
     frames: int = 0
     """env frames trained on (every worker's, over every segment of a resumed run)"""
     updates: int = 0
-    """the parameter version: optimizer steps, plus one per rollback (a version never goes back)"""
+    """the parameter version, which every message's header carries: optimizer steps, plus one per rollback (a
+    version never goes back); `updates` everywhere, from this field to the console and tensorboard"""
     episodes: int = 0
     """training episodes finished"""
     rejected_gradients: int = 0

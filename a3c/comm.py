@@ -156,5 +156,12 @@ def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: M
         time.sleep(poll)
 
 
+def completed(requests: list[MPI.Request]) -> list[tuple[int, MPI.Status]]:
+    """(index, status) of every request that has completed by now, without waiting."""
+    statuses = [MPI.Status() for _ in requests]
+    indices = MPI.Request.Testsome(requests, statuses)
+    return list(zip(indices, statuses)) if indices else []
+
+
 def received_floats(status: MPI.Status) -> int:
     return status.Get_count(MPI.FLOAT)

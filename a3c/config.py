@@ -118,10 +118,11 @@ class Config:
     dense layer"""
 
     # Parallelism (rank 0)
-    mode: Literal["async", "sync"] = "async"
+    mode: Literal["async", "sync", "merge"] = "async"
     """async: A3C, rank 0 applies each gradient as it arrives; sync: A2C, rank 0 waits for one gradient from
     every worker, applies their average once and sends everyone the same parameters (no policy lag, and
-    deterministic for a fixed seed)"""
+    deterministic for a fixed seed); merge: async, but the gradients already waiting when rank 0 takes one
+    are averaged with it into one step (fewer, better-conditioned updates, less lag counted in updates)"""
     max_lag: int = 0
     """async: drop gradients computed on parameters more than this many updates old (their frames and
     episodes still count); 0 keeps every gradient"""
@@ -177,6 +178,9 @@ class Config:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.max_lag < 0:
             raise ConfigError(f"--max-lag must be >= 0 (0 keeps every gradient), got {self.max_lag}")
+        for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0)):
+            if self.mode != "async" and getattr(self, name) != off:
+                raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {self.mode}")
         if self.max_rollbacks < 0:
             raise ConfigError(f"--max-rollbacks must be >= 0, got {self.max_rollbacks}")
         if self.resume and self.run_dir and Path(self.run_dir).resolve() != Path(self.resume).resolve():

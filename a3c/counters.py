@@ -26,6 +26,8 @@ class Counters:
     """gradients dropped by --max-lag"""
     lag_scaled: int = 0
     """gradients applied with a smaller step by --lag-scaling inverse"""
+    merged_gradients: int = 0
+    """--mode merge: gradients applied inside another one's step, averaged with it"""
     delay_compensated: int = 0
     """gradients corrected towards the current weights by --delay-compensation"""
     env_restarts: int = 0
@@ -55,4 +57,5 @@ TAGS = {
     "lag_dropped": "policy/lag_dropped",
     "lag_scaled": "policy/lag_scaled",
     "delay_compensated": "policy/delay_compensated",
+    "merged_gradients": "policy/merged_gradients",
 }

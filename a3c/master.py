@@ -46,7 +46,7 @@ class Master:
         self.link_grads = [torch.from_numpy(link.inbox.payload) for link in self.links]
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average
         self.drift = torch.empty_like(self.flat) if cfg.delay_compensation else None  # --delay-compensation's
-        self.on_message = self.on_async if cfg.mode == "async" else self.on_sync
+        self.on_message = {"async": self.on_async, "sync": self.on_sync, "merge": self.on_merge}[cfg.mode]
         self.ready: list[int] = []  # sync mode: workers whose gradient for this round is in
 
         self.counters = Counters()
@@ -139,8 +139,8 @@ class Master:
         self.counters.delay_compensated += 1
 
     def apply_round(self, ready: list[int]) -> None:
-        """Sync mode: one update from the mean of the ready workers' gradients, summed in rank order so that
-        the result does not depend on arrival order."""
+        """Sync and merge modes: one update from the mean of the ready workers' gradients, summed in rank order
+        so that the result does not depend on arrival order."""
         total, used = self.mean_grad, 0
         total.zero_()
         for i in ready:
@@ -217,7 +217,23 @@ class Master:
             self.ready.append(i)
         if not self.ready or any(r != MPI.REQUEST_NULL for r in receiving):
             return
-        ready = sorted(self.ready)
+        self.round(sorted(self.ready), receiving)
+        self.ready.clear()
+
+    def on_merge(self, i: int, status: MPI.Status, receiving: list) -> None:
+        """Take worker i's gradient and every other one already waiting, and apply their mean as one update."""
+        receiving[i] = MPI.REQUEST_NULL
+        batch = [i] if self.admit(i, status) else []
+        for j, other in comm.completed(receiving):
+            receiving[j] = MPI.REQUEST_NULL
+            if self.admit(j, other):
+                batch.append(j)
+        if batch:
+            self.counters.merged_gradients += len(batch) - 1
+            self.round(sorted(batch), receiving)
+
+    def round(self, ready: list[int], receiving: list) -> None:
+        """One update from the mean of these workers' gradients, then the new parameters to each of them."""
         lags = [self.lag(j) for j in ready]
         self.apply_round(ready)
         for j, lag in zip(ready, lags):
@@ -225,7 +241,6 @@ class Master:
         for j in ready:
             self.reply(j, comm.CMD_TRAIN)
             receiving[j] = self.links[j].listen()
-        self.ready.clear()
 
     def admit(self, i: int, status: MPI.Status) -> bool:
         """Check worker i's message; False (and the worker told to stop) if the run is ending."""

@@ -195,3 +195,13 @@ def test_options_renamed_since_keep_their_old_names():
     saved = Config().to_dict()
     saved["total_steps"] = saved.pop("total_frames") + 1
     assert Config.from_dict(saved).total_frames == Config().total_frames + 1
+
+
+@pytest.mark.parametrize("mode", ["sync", "merge"])
+@pytest.mark.parametrize("option", [["--max-lag", "2"], ["--lag-scaling", "inverse"], ["--delay-compensation", "0.5"]])
+def test_the_async_only_options_are_refused_with_the_other_modes(mode, option):
+    result = subprocess.run(
+        [sys.executable, "-m", "a3c.config", "--mode", mode, *option], capture_output=True, text=True, check=False
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"a3c.train: error: {option[0]} applies to --mode async only, not --mode {mode}"

@@ -52,3 +52,13 @@ def test_bad_mode_options_are_one_line(mpirun, tmp_path, bad):
     result = mpirun(3, "-m", "a3c.train", "--run-dir", str(tmp_path / "x"), *bad, timeout=120)
     assert result.returncode != 0 and "error:" in result.stderr and "Traceback" not in result.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_merge_mode_averages_the_gradients_that_wait_into_one_update(mpirun, tmp_path):
+    """4 workers and a rank 0 that looks for messages only every 50 ms: gradients pile up between looks, and
+    each look applies all that are waiting as one update. Every gradient is either the one that opened an
+    update or merged into it."""
+    s = train(mpirun, 5, tmp_path / "merge", "--mode", "merge", "--poll-interval", "0.05")
+    assert s["merged_gradients"] > 0 and s["rejected_gradients"] == 0
+    assert s["updates"] + s["merged_gradients"] == s["gradients"]
+    assert s["frames"] >= 1600

@@ -3,7 +3,7 @@
 Applying gradients one at a time, in arrival order, in this single loop is the lock of A3C: no two updates
 ever interleave. Each applied gradient bumps the parameter version, and the worker that sent it gets the new
 parameters back at once. With --mode sync the same loop waits for one gradient from every worker and applies
-their average as one update (A2C). The two modes are the two message handlers, `on_async` and `on_sync`.
+their average as one update (A2C). The modes are message handlers, in a3c/modes.py.
 
 The optimizer (a3c/optim.py) sees one flat tensor that is the parameter buffer itself, and its gradient is a
 view of the receive buffer the worker's message landed in: no per-parameter loop and no copy. What to do with
@@ -25,12 +25,13 @@ from a3c.config import Config
 from a3c.counters import TAGS, Counters
 from a3c.guard import BEST, ROLL_BACK, Guard
 from a3c.model import build_model, flatten_parameters, num_parameters
+from a3c.modes import Modes
 from a3c.monitor import Monitor
-from a3c.optim import learning_rate, make_optimizer, set_lr
+from a3c.optim import learning_rate, make_optimizer
 from a3c.shutdown import StopRequest
 
 
-class Master:
+class Master(Modes):
     def __init__(self, cfg: Config, world: MPI.Comm, run_dir: Path, stop: StopRequest, resume: dict | None = None):
         self.cfg, self.world, self.run_dir, self.stop = cfg, world, run_dir, stop
         self.ckpt_dir = run_dir / "checkpoints"
@@ -82,74 +83,11 @@ class Master:
             torch.set_rng_state(state["torch_rng"])
         return [float(r) for r in state.get("returns", [])]
 
-    # -- one gradient
+    # -- one gradient (the update rules of the three modes are a3c/modes.py's)
 
     def reply(self, i: int, command: int) -> None:
         """Send the current parameters to worker i, tagged with their version."""
         self.links[i].reply(self.counters.updates, command, self.params, self.cfg.poll_interval, self.past_deadline)
-
-    def current(self, i: int) -> bool:
-        """Worker i's gradient was not computed on parameters that a rollback has since replaced."""
-        if self.links[i].version() >= self.counters.rollback_version:
-            return True
-        self.counters.stale_gradients_dropped += 1
-        return False
-
-    def finite(self, i: int) -> bool:
-        """A non-finite gradient is counted and never applied."""
-        # Workers clip to max_grad_norm, so the squared norm cannot overflow unless something is non-finite.
-        grad = self.links[i].inbox.payload
-        if np.isfinite(np.dot(grad, grad)):
-            return True
-        self.counters.rejected_gradients += 1
-        return False
-
-    def update(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
-        self.flat.grad = grad  # a view of the receive buffer: no copy
-        set_lr(self.optimizer, learning_rate(self.cfg, self.counters.frames) * lr_scale)
-        self.optimizer.step()
-        self.counters.updates += 1
-
-    def lag(self, i: int) -> int:
-        """Updates applied since worker i's parameters were sent (by other workers, or by rollbacks)."""
-        return self.counters.updates - self.links[i].version()
-
-    def apply(self, i: int, lag: int) -> None:
-        """Async mode: apply worker i's gradient unless it is stale, scaled by its lag if asked."""
-        cfg, c = self.cfg, self.counters
-        if not self.current(i):
-            return
-        if cfg.max_lag and lag > cfg.max_lag:
-            c.lag_dropped += 1
-        elif self.finite(i):
-            if cfg.delay_compensation and lag > 0:
-                self.compensate(i)
-            scale = 1.0 / lag if cfg.lag_scaling == "inverse" and lag > 1 else 1.0
-            c.lag_scaled += int(scale < 1.0)
-            self.update(self.link_grads[i], scale)
-
-    def compensate(self, i: int) -> None:
-        """DC-ASGD: g <- g + lambda * g * g * (w_now - w_sent), in place in the receive buffer. Worker i's send
-        buffer still holds w_sent, the weights its gradient was computed on: rank 0 refills it only when it
-        answers this gradient."""
-        grad, drift = self.link_grads[i], self.drift
-        torch.sub(self.flat, torch.from_numpy(self.links[i].outbox.payload), out=drift)
-        drift.mul_(grad).mul_(grad).mul_(self.cfg.delay_compensation)
-        grad.add_(drift)
-        self.counters.delay_compensated += 1
-
-    def apply_round(self, ready: list[int]) -> None:
-        """Sync and merge modes: one update from the mean of the ready workers' gradients, summed in rank order
-        so that the result does not depend on arrival order."""
-        total, used = self.mean_grad, 0
-        total.zero_()
-        for i in ready:
-            if self.current(i) and self.finite(i):
-                total.add_(self.link_grads[i])
-                used += 1
-        if used:
-            total.mul_(1.0 / used)
-            self.update(total)
 
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         """Count a gradient's frames and episodes, and act on the guard's verdict on the moving average."""
@@ -195,52 +133,6 @@ class Master:
             f"{self.cfg.max_rollbacks} to it)",
             flush=True,
         )
-
-    # -- the two modes
-
-    def on_async(self, i: int, status: MPI.Status, receiving: list) -> None:
-        """Apply worker i's gradient and send it fresh parameters at once."""
-        receiving[i] = MPI.REQUEST_NULL
-        if not self.admit(i, status):
-            return
-        lag = self.lag(i)
-        self.apply(i, lag)
-        self.account(self.links[i].inbox, lag)
-        self.reply(i, comm.CMD_TRAIN)
-        receiving[i] = self.links[i].listen()
-
-    def on_sync(self, i: int, status: MPI.Status, receiving: list) -> None:
-        """Collect worker i's gradient; once every live worker's is in, one update and the same parameters to
-        all of them."""
-        receiving[i] = MPI.REQUEST_NULL
-        if self.admit(i, status):
-            self.ready.append(i)
-        if not self.ready or any(r != MPI.REQUEST_NULL for r in receiving):
-            return
-        self.round(sorted(self.ready), receiving)
-        self.ready.clear()
-
-    def on_merge(self, i: int, status: MPI.Status, receiving: list) -> None:
-        """Take worker i's gradient and every other one already waiting, and apply their mean as one update."""
-        receiving[i] = MPI.REQUEST_NULL
-        batch = [i] if self.admit(i, status) else []
-        for j, other in comm.completed(receiving):
-            receiving[j] = MPI.REQUEST_NULL
-            if self.admit(j, other):
-                batch.append(j)
-        if batch:
-            self.counters.merged_gradients += len(batch) - 1
-            self.round(sorted(batch), receiving)
-
-    def round(self, ready: list[int], receiving: list) -> None:
-        """One update from the mean of these workers' gradients, then the new parameters to each of them."""
-        lags = [self.lag(j) for j in ready]
-        self.apply_round(ready)
-        for j, lag in zip(ready, lags):
-            self.account(self.links[j].inbox, lag)
-        for j in ready:
-            self.reply(j, comm.CMD_TRAIN)
-            receiving[j] = self.links[j].listen()
 
     def admit(self, i: int, status: MPI.Status) -> bool:
         """Check worker i's message; False (and the worker told to stop) if the run is ending."""

@@ -72,8 +72,8 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False):
 
 
 def actor(model, policy: str, env=None):
-    """obs -> action index: the network's argmax ("greedy") or a sample ("sample"), or uniform ("random", which
-    needs the env for its action space)."""
+    """obs -> action (an index, or a Beta policy's array): the network's greedy one ("greedy") or a sample
+    ("sample"), or uniform ("random", which needs the env for its action space)."""
     import torch
 
     if policy == "random":

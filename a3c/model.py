@@ -36,15 +36,20 @@ def policy_distribution(out: torch.Tensor, policy: str = "categorical"):
     both stay above 1: the density is then unimodal and finite at the bounds, as in PPO with a Beta policy.
     """
     if policy == "beta":
-        alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)
-        return Independent(Beta(alpha, beta), 1)
+        return Independent(Beta(*beta_concentrations(out)), 1)
     return Categorical(logits=out)
+
+
+def beta_concentrations(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(alpha, beta) per action dimension: softplus + 1 of the head's two halves."""
+    alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)
+    return alpha, beta
 
 
 def greedy_action(out: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
     """The action to take when not exploring: the likeliest discrete action, or the Beta policy's mean."""
     if policy == "beta":
-        alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)
+        alpha, beta = beta_concentrations(out)
         return alpha / (alpha + beta)
     return out.argmax(-1)
 

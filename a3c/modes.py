@@ -69,18 +69,22 @@ class Modes:
         grad.add_(drift)
         self.counters.delay_compensated += 1
 
-    def apply_round(self, ready: list[int]) -> None:
-        """Sync and merge modes: one update from the mean of the ready workers' gradients, summed in rank order
-        so that the result does not depend on arrival order."""
-        total, used = self.mean_grad, 0
-        total.zero_()
-        for i in ready:
-            if self.current(i) and self.finite(i):
+    def apply_round(self, ready: list[int]) -> int:
+        """Sync and merge modes: one update from the mean of the ready workers' usable gradients, summed in rank
+        order so that the result does not depend on arrival order; returns how many went into it. A round of
+        one (merge mode's usual case) is stepped on where its gradient landed, with no copy: the mean of one is
+        itself, bit for bit."""
+        used = [i for i in ready if self.current(i) and self.finite(i)]
+        if len(ready) == 1 and used:
+            self.update(self.link_grads[used[0]])
+        elif used:
+            total = self.mean_grad
+            total.copy_(self.link_grads[used[0]])
+            for i in used[1:]:
                 total.add_(self.link_grads[i])
-                used += 1
-        if used:
-            total.mul_(1.0 / used)
+            total.mul_(1.0 / len(used))
             self.update(total)
+        return len(used)
 
     def on_async(self, i: int, status: MPI.Status, receiving: list) -> None:
         """Apply worker i's gradient and send it fresh parameters at once."""
@@ -113,15 +117,16 @@ class Modes:
             if self.admit(j, other):
                 batch.append(j)
         if batch:
-            self.counters.merged_gradients += len(batch) - 1
-            self.round(sorted(batch), receiving)
+            self.counters.merged_gradients += max(self.round(sorted(batch), receiving) - 1, 0)
 
-    def round(self, ready: list[int], receiving: list) -> None:
-        """One update from the mean of these workers' gradients, then the new parameters to each of them."""
+    def round(self, ready: list[int], receiving: list) -> int:
+        """One update from the mean of these workers' gradients, then the new parameters to each of them;
+        returns how many gradients the update used."""
         lags = [self.lag(j) for j in ready]
-        self.apply_round(ready)
+        used = self.apply_round(ready)
         for j, lag in zip(ready, lags):
             self.account(self.links[j].inbox, lag)
         for j in ready:
             self.reply(j, comm.CMD_TRAIN)
             receiving[j] = self.links[j].listen()
+        return used

@@ -355,8 +355,13 @@ def write_config(cfg: Config, run_dir: Path, world_size: int, resumed_at: int | 
         "auto": saved.get("auto", {}) if auto is None else auto,
         "resumes": resumes,
     }
-    tmp = path.with_name(".config.json.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    write_json(path, data, indent=2)
+
+
+def write_json(path: Path, data, indent: int | None = None) -> None:
+    """Write through a temporary file renamed over `path`, so a reader never sees half a file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=indent) + "\n")
     tmp.replace(path)
 
 

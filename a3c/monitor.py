@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from collections import deque
 from pathlib import Path
@@ -12,7 +10,7 @@ import numpy as np
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams
 
-from a3c.config import Config, hparams_markdown
+from a3c.config import Config, hparams_markdown, write_json
 
 # In the order of the gradient header's statistics (comm.G_STATS).
 UPDATE_TAGS = (
@@ -122,10 +120,8 @@ class Monitor:
             "episodes": episodes, "mean_return": mean if np.isfinite(mean) else None,
             "best_return": best if np.isfinite(best) else None, "time": time.time(),
         }  # fmt: skip
-        tmp = self.status_path.with_name(f".{self.status_path.name}.tmp")
         try:
-            tmp.write_text(json.dumps(state) + "\n")
-            os.replace(tmp, self.status_path)
+            write_json(self.status_path, state)
         except OSError:
             pass  # a full disk: the checkpoint's failure is the one reported
 

@@ -69,6 +69,12 @@ class Config:
     this (the weight grows while the entropy is below it and shrinks above it), so the policy never settles
     on a near-deterministic one (the adapted weight is not checkpointed: a resume starts it again from
     --entropy-coef); 0: the weight stays --entropy-coef"""
+    anchor_coef: float = 0.0
+    """> 0: weight of KL(anchor || policy) in the loss, where the anchor is an exponential average of the
+    parameters over the last --anchor-horizon updates, so that a few updates cannot move the policy far from
+    where it has been (the anchor is not checkpointed: a resume starts it at the resumed weights); 0: off"""
+    anchor_horizon: float = 100.0
+    """rank 0's updates that the anchor's average spans (its time constant)"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
     max_grad_norm: float = 40.0
@@ -155,14 +161,16 @@ class Config:
             raise ConfigError(
                 f"--lr must be a positive finite number (or 0 to choose it from the worker count), got {self.lr}"
             )
-        positive = ("max_grad_norm", "reward_scale", "checkpoint_interval", "log_interval", "optim_eps")
+        positive = (
+            "max_grad_norm", "reward_scale", "checkpoint_interval", "log_interval", "optim_eps", "anchor_horizon",
+        )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not value > 0 or value == float("inf"):
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
         for name in (
             "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
-            "delay_compensation",
+            "delay_compensation", "anchor_coef",
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
@@ -223,6 +231,8 @@ PREDATED = {
     "policy": "categorical",
     "update_clip": 0.0,
     "entropy_target": 0.0,
+    "anchor_coef": 0.0,
+    "anchor_horizon": 100.0,
 }
 
 

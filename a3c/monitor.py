@@ -22,6 +22,7 @@ UPDATE_TAGS = (
     "losses/loss_scale",
     "model/dormant_units",
     "losses/entropy_coef",
+    "losses/anchor_kl",
 )
 
 

@@ -14,93 +14,9 @@ from mpi4py import MPI
 import envs
 from a3c import comm
 from a3c.config import Config, worker_seed
+from a3c.loss import AdvantageScale, EntropyWeight, PolicyAnchor, a3c_loss, anchor_kl, nstep_returns
 from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, policy_distribution, units_fired
 from a3c.shutdown import StopRequest
-
-
-def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
-    """R_t = r_t + gamma * R_{t+1}, with R_T = bootstrap.
-
-    The caller picks the bootstrap: 0 when the episode terminated, V(s_T) otherwise, which includes the
-    time-limit truncation (the state still had a future; only our clock ran out).
-    """
-    returns = np.empty(len(rewards), dtype=np.float32)
-    running = bootstrap
-    for t in range(len(rewards) - 1, -1, -1):
-        running = rewards[t] + gamma * running
-        returns[t] = running
-    return returns
-
-
-def a3c_loss(
-    logits, values, actions, returns, value_coef: float, entropy_coef: float, scale: float = 1.0, policy="categorical"
-):
-    """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
-
-    The advantage R_t - V(s_t) is a constant in the policy term: the critic learns only from its own loss.
-    `scale` divides the advantage and the value error (so the value loss by scale**2) before they enter the
-    loss; the policy and value losses returned are the unscaled ones, in the units of the returns. `logits` is
-    the policy head's output, read by model.policy_distribution.
-    """
-    dist = policy_distribution(logits, policy)
-    errors = returns - values
-    advantages = errors.detach()
-    policy_loss = -(dist.log_prob(actions) * advantages).mean()
-    value_loss = errors.pow(2).mean()
-    entropy = dist.entropy().mean()
-    loss = policy_loss / scale + value_coef * value_loss / scale**2 - entropy_coef * entropy
-    return loss, policy_loss.detach(), value_loss.detach(), entropy.detach()
-
-
-class AdvantageScale:
-    """A running RMS of the advantages, which --advantage-norm running divides the loss terms by.
-
-    A good driver's returns are about 20x a beginner's, and so are its advantages and value errors, while the
-    entropy term stays where it was: with fixed weights the entropy bonus fades to nothing as the agent
-    improves, and the value error comes to dominate the shared torso's gradient. Dividing by the advantages'
-    own scale, once it has grown past its starting one, keeps the three terms' weights what they were at the
-    start.
-    """
-
-    DECAY = 0.99  # about 100 rollouts, 8,000 frames at the default settings: slow next to one rollout
-    # Only ever divided down: at the start the advantages' RMS is about 1 (in training-reward units), which is
-    # where the coefficients were tuned. Dividing by a smaller early RMS made the entropy term relatively
-    # weaker, and the entropy fell from 1.2 to 0.06 within 0.25 M frames (runs/scaling/w2-advnorm-floor0-seed1).
-    FLOOR = 1.0
-
-    def __init__(self):
-        self.mean_square, self.weight = 0.0, 0.0
-
-    def update(self, advantages: np.ndarray) -> float:
-        """Fold in one rollout's advantages; return the scale to divide that rollout's loss terms by."""
-        self.mean_square = self.DECAY * self.mean_square + (1 - self.DECAY) * float(np.mean(advantages**2))
-        self.weight = self.DECAY * self.weight + (1 - self.DECAY)
-        return max(float(np.sqrt(self.mean_square / self.weight)), self.FLOOR)
-
-
-class EntropyWeight:
-    """The entropy bonus's weight, adapted so that the rollouts' mean entropy stays near a target.
-
-    With a fixed weight the 2-worker runs' policies become nearly deterministic once the car drives (entropy
-    0.1 and below), and that is the state every replayed collapse started from (runs/EXPERIMENTS.md). The
-    weight's logarithm moves by RATE per nat of the gap at each rollout, as SAC adapts its temperature.
-    """
-
-    RATE = 0.05  # a gap of 0.2 nats moves the weight by a factor e (2.7) in 100 rollouts, about 8,000 frames
-    BOUNDS = (1e-4, 1.0)
-
-    def __init__(self, start: float, target: float):
-        self.target = target
-        self.log_weight = float(np.clip(np.log(start), *np.log(self.BOUNDS)))
-
-    @property
-    def weight(self) -> float:
-        return float(np.exp(self.log_weight))
-
-    def update(self, entropy: float) -> None:
-        """Fold in one rollout's mean entropy (after its loss used the current weight)."""
-        step = self.log_weight + self.RATE * (self.target - entropy)
-        self.log_weight = float(np.clip(step, *np.log(self.BOUNDS)))
 
 
 class DormantUnits:
@@ -149,7 +65,8 @@ class Rollout:
         self.env = envs.make_env_from_config(cfg)()
         self.obs, _ = self.env.reset(seed=self.seed)
         self.env.action_space.seed(self.seed)
-        self.model = build_model(cfg, self.obs.shape, envs.action_count(self.env.action_space))
+        n_actions = envs.action_count(self.env.action_space)
+        self.model = build_model(cfg, self.obs.shape, n_actions)
         n = num_parameters(self.model)
         self.grad_msg = comm.GradientMessage(n)
         self.params_msg = comm.ParamsMessage(n)
@@ -161,6 +78,12 @@ class Rollout:
         self.advantage_scale = AdvantageScale() if cfg.advantage_norm == "running" else None
         self.dormant = DormantUnits(self.model)
         self.entropy_weight = EntropyWeight(cfg.entropy_coef, cfg.entropy_target) if cfg.entropy_target else None
+        self.anchor = PolicyAnchor(cfg, self.obs.shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
+
+    def received(self, version: int) -> None:
+        """New parameters have landed in params_msg."""
+        if self.anchor:
+            self.anchor.follow(self.params_msg.payload, version)
 
     def restart_env(self) -> None:
         """A fresh env after one raised: the partial episode is dropped, the seed sequence moves on."""
@@ -232,6 +155,11 @@ class Rollout:
         )
         if self.entropy_weight:
             self.entropy_weight.update(float(entropy))
+        kl = 0.0
+        if self.anchor:
+            kl_term = anchor_kl(logits[:-1], self.anchor.logits(torch.from_numpy(obs[:-1])), cfg.policy)
+            loss = loss + cfg.anchor_coef * kl_term
+            kl = float(kl_term.detach())
         self.grad_msg.payload[:] = 0.0
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
@@ -245,6 +173,7 @@ class Rollout:
             scale,
             dormant,
             entropy_coef,
+            kl,
         )
 
 
@@ -283,6 +212,7 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
         return stop.exit_code()
     while worker.params_msg.ints[comm.P_COMMAND] != comm.CMD_STOP:
         version = int(worker.params_msg.ints[comm.P_VERSION])
+        worker.received(version)
         rollouts += 1
         try:
             if faults.get("env_error") in (0, rollouts):

@@ -11,8 +11,8 @@ from mpi4py import MPI
 
 from a3c import comm
 from a3c.config import Config
+from a3c.loss import a3c_loss
 from a3c.model import build_model, flatten_parameters, num_parameters
-from a3c.worker import a3c_loss
 
 world = MPI.COMM_WORLD
 cfg = Config()

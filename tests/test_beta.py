@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from a3c.loss import a3c_loss
 from a3c.model import ActorCritic, greedy_action, policy_distribution
-from a3c.worker import a3c_loss
 
 
 def head(*concentrations: float) -> torch.Tensor:

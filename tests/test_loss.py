@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from a3c.worker import a3c_loss
+from a3c.loss import a3c_loss
 
 
 def test_loss_value_and_gradient_by_hand():
@@ -75,7 +75,7 @@ def test_a_loss_scale_divides_the_advantage_and_the_value_error():
 
 
 def test_the_running_advantage_scale_by_hand():
-    from a3c.worker import AdvantageScale
+    from a3c.loss import AdvantageScale
 
     scale = AdvantageScale()
     # small advantages never scale the loss up: the first rollout's RMS is 0.5, under the floor of 1
@@ -116,7 +116,7 @@ def test_entropy_weight_follows_the_gap_to_its_target():
     """log(weight) moves by RATE (0.05) per nat of gap at each rollout: starting at 0.01 with a target of 0.3,
     a rollout at entropy 0.1 gives 0.01 * e^(0.05 * 0.2) = 0.010101; 100 of them give 0.01 * e = 0.027183.
     Above the target it shrinks the same way, and it stays within [1e-4, 1]."""
-    from a3c.worker import EntropyWeight
+    from a3c.loss import EntropyWeight
 
     w = EntropyWeight(0.01, 0.3)
     assert w.weight == pytest.approx(0.01)

@@ -8,7 +8,8 @@ from gymnasium.wrappers import RepeatAction
 
 import envs
 from a3c.config import Config
-from a3c.worker import Rollout, nstep_returns
+from a3c.loss import nstep_returns
+from a3c.worker import Rollout
 
 
 def test_nstep_returns_by_hand():

@@ -1,0 +1,138 @@
+"""The worker's loss: n-step returns, the A3C loss, and the helpers that set its terms' weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a3c.model import build_model, flatten_parameters, num_parameters, policy_distribution
+
+
+def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
+    """R_t = r_t + gamma * R_{t+1}, with R_T = bootstrap.
+
+    The caller picks the bootstrap: 0 when the episode terminated, V(s_T) otherwise, which includes the
+    time-limit truncation (the state still had a future; only our clock ran out).
+    """
+    returns = np.empty(len(rewards), dtype=np.float32)
+    running = bootstrap
+    for t in range(len(rewards) - 1, -1, -1):
+        running = rewards[t] + gamma * running
+        returns[t] = running
+    return returns
+
+
+def a3c_loss(
+    logits, values, actions, returns, value_coef: float, entropy_coef: float, scale: float = 1.0, policy="categorical"
+):
+    """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
+
+    The advantage R_t - V(s_t) is a constant in the policy term: the critic learns only from its own loss.
+    `scale` divides the advantage and the value error (so the value loss by scale**2) before they enter the
+    loss; the policy and value losses returned are the unscaled ones, in the units of the returns. `logits` is
+    the policy head's output, read by model.policy_distribution.
+    """
+    dist = policy_distribution(logits, policy)
+    errors = returns - values
+    advantages = errors.detach()
+    policy_loss = -(dist.log_prob(actions) * advantages).mean()
+    value_loss = errors.pow(2).mean()
+    entropy = dist.entropy().mean()
+    loss = policy_loss / scale + value_coef * value_loss / scale**2 - entropy_coef * entropy
+    return loss, policy_loss.detach(), value_loss.detach(), entropy.detach()
+
+
+class AdvantageScale:
+    """A running RMS of the advantages, which --advantage-norm running divides the loss terms by.
+
+    A good driver's returns are about 20x a beginner's, and so are its advantages and value errors, while the
+    entropy term stays where it was: with fixed weights the entropy bonus fades to nothing as the agent
+    improves, and the value error comes to dominate the shared torso's gradient. Dividing by the advantages'
+    own scale, once it has grown past its starting one, keeps the three terms' weights what they were at the
+    start.
+    """
+
+    DECAY = 0.99  # about 100 rollouts, 8,000 frames at the default settings: slow next to one rollout
+    # Only ever divided down: at the start the advantages' RMS is about 1 (in training-reward units), which is
+    # where the coefficients were tuned. Dividing by a smaller early RMS made the entropy term relatively
+    # weaker, and the entropy fell from 1.2 to 0.06 within 0.25 M frames (runs/scaling/w2-advnorm-floor0-seed1).
+    FLOOR = 1.0
+
+    def __init__(self):
+        self.mean_square, self.weight = 0.0, 0.0
+
+    def update(self, advantages: np.ndarray) -> float:
+        """Fold in one rollout's advantages; return the scale to divide that rollout's loss terms by."""
+        self.mean_square = self.DECAY * self.mean_square + (1 - self.DECAY) * float(np.mean(advantages**2))
+        self.weight = self.DECAY * self.weight + (1 - self.DECAY)
+        return max(float(np.sqrt(self.mean_square / self.weight)), self.FLOOR)
+
+
+class EntropyWeight:
+    """The entropy bonus's weight, adapted so that the rollouts' mean entropy stays near a target.
+
+    With a fixed weight the 2-worker runs' policies become nearly deterministic once the car drives (entropy
+    0.1 and below), and that is the state every replayed collapse started from (runs/EXPERIMENTS.md). The
+    weight's logarithm moves by RATE per nat of the gap at each rollout, as SAC adapts its temperature.
+    """
+
+    RATE = 0.05  # a gap of 0.2 nats moves the weight by a factor e (2.7) in 100 rollouts, about 8,000 frames
+    BOUNDS = (1e-4, 1.0)
+
+    def __init__(self, start: float, target: float):
+        self.target = target
+        self.log_weight = float(np.clip(np.log(start), *np.log(self.BOUNDS)))
+
+    @property
+    def weight(self) -> float:
+        return float(np.exp(self.log_weight))
+
+    def update(self, entropy: float) -> None:
+        """Fold in one rollout's mean entropy (after its loss used the current weight)."""
+        step = self.log_weight + self.RATE * (self.target - entropy)
+        self.log_weight = float(np.clip(step, *np.log(self.BOUNDS)))
+
+
+def anchor_kl(logits: torch.Tensor, anchor_logits: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
+    """mean over the rollout of KL(anchor || policy): what the anchored policy would lose by acting as now.
+
+    The direction matters for a near-deterministic anchor: KL(anchor || policy) is about -log policy(a*) for
+    the anchor's action a*, so its gradient stays large exactly when the policy has moved off that action,
+    where the policy gradient of a deterministic policy, proportional to 1 - policy(a), has vanished.
+    """
+    anchor = policy_distribution(anchor_logits.detach(), policy)
+    return torch.distributions.kl_divergence(anchor, policy_distribution(logits, policy)).mean()
+
+
+class PolicyAnchor:
+    """A slow copy of the network: an exponential average of the parameters the worker has received.
+
+    A reward collapse is a few updates that change a near-deterministic policy in every state at once
+    (runs/EXPERIMENTS.md), and the policy gradient cannot bring a deterministic policy back. --anchor-coef
+    adds the KL divergence from this copy to the loss: a pull back towards where the policy was over the last
+    `horizon` updates, which fast change meets and slow learning barely feels.
+    """
+
+    def __init__(self, cfg, obs_shape: tuple[int, ...], n_actions: int, horizon: float):
+        self.model = build_model(cfg, obs_shape, n_actions)
+        self.horizon = horizon
+        n = num_parameters(self.model)
+        self.weights = np.zeros(n, dtype=np.float32)
+        flatten_parameters(self.model, self.weights, np.zeros(n, dtype=np.float32))
+        self.model.requires_grad_(False)
+        self.version: int | None = None
+
+    def follow(self, params: np.ndarray, version: int) -> None:
+        """Fold in the parameters just received, tagged with their version: the average's weight on them is
+        1 - exp(-(updates since the last ones) / horizon), so the horizon counts rank 0's updates, whatever the
+        worker count. The first parameters received (at a start or a resume) become the anchor as they are."""
+        if self.version is None:
+            self.weights[:] = params
+        else:
+            tau = 1.0 - np.exp(-max(version - self.version, 0) / self.horizon)
+            self.weights += np.float32(tau) * (params - self.weights)
+        self.version = version
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.model(obs)[0]

@@ -49,6 +49,9 @@ def test_cli_sets_fields():
         (["--entropy-coef", "-0.1"], "--entropy-coef"),
         (["--action-repeat", "0"], "--action-repeat"),
         (["--checkpoint-interval", "-5"], "--checkpoint-interval"),
+        (["--anchor-coef", "-1"], "--anchor-coef"),
+        (["--anchor-horizon", "0"], "--anchor-horizon"),
+        (["--anchor-horizon", "inf"], "--anchor-horizon"),
     ],
 )
 def test_nonsense_is_refused_naming_the_option(argv, option):

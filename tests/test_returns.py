@@ -49,7 +49,7 @@ class ScriptedEnv(gym.Env):
         return self.obs(), 1.0, done and self.ending == "terminated", done and self.ending == "truncated", {}
 
 
-def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0):
+def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0, **options):
     def make(cfg, **kwargs):
         return lambda: RepeatAction(
             envs.DiscreteActions(envs.EpisodeFrames(ScriptedEnv(length, ending)), envs.ACTION_SETS["default"]),
@@ -57,7 +57,7 @@ def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0
         )
 
     monkeypatch.setattr(envs, "make_env_from_config", make)
-    cfg = Config(n_steps=n_steps, action_repeat=repeat, gamma=0.5, reward_scale=0.5, value_coef=1.0)
+    cfg = Config(n_steps=n_steps, action_repeat=repeat, gamma=0.5, reward_scale=0.5, value_coef=1.0, **options)
     rollout = Rollout(cfg, rank=1)
     # A critic that says V(s) = value everywhere makes the bootstrap visible in the value loss.
     with torch.no_grad():

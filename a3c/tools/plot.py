@@ -70,6 +70,7 @@ TRACE_TAGS = (
     ("adv RMS", "losses/advantage_rms", "{:7.2f}"),
     ("dormant", "model/dormant_units", "{:7.2f}"),
     ("ent coef", "losses/entropy_coef", "{:8.4f}"),
+    ("anchor KL", "losses/anchor_kl", "{:9.4f}"),
     ("lag", "policy/lag_mean", "{:5.2f}"),
     ("lr", "charts/learning_rate", "{:8.2e}"),
 )

@@ -114,7 +114,8 @@ class PolicyAnchor:
     """
 
     def __init__(self, cfg, obs_shape: tuple[int, ...], n_actions: int, horizon: float):
-        self.model = build_model(cfg, obs_shape, n_actions)
+        with torch.random.fork_rng(devices=[]):  # its initial weights are never used: leave the worker's stream be
+            self.model = build_model(cfg, obs_shape, n_actions)
         self.horizon = horizon
         n = num_parameters(self.model)
         self.weights = np.zeros(n, dtype=np.float32)

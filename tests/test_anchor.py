@@ -91,6 +91,8 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     assert np.array_equal(plain.params_msg.payload, anchored.params_msg.payload)  # same seed, same weights
     anchored.received(version=0)
     data = anchored.collect()[:4]
+    # building the anchor drew nothing from the worker's random stream: both sample the same actions
+    assert np.array_equal(plain.collect()[1], data[1])
     plain_stats = plain.gradient(*data)
     stats = anchored.gradient(*data)
     assert plain_stats[-1] == 0.0 and stats[-1] == pytest.approx(0.0, abs=1e-7)

@@ -86,13 +86,14 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     from tests.test_returns import scripted_rollout
 
     plain = scripted_rollout(monkeypatch, length=100, ending="running")
+    plain_actions = plain.collect()[1]  # the workers draw from torch's global stream, which a Rollout seeds
     anchored = scripted_rollout(monkeypatch, length=100, ending="running", anchor_coef=1.0)
     assert plain.anchor is None and anchored.anchor is not None
     assert np.array_equal(plain.params_msg.payload, anchored.params_msg.payload)  # same seed, same weights
     anchored.received(version=0)
     data = anchored.collect()[:4]
     # building the anchor drew nothing from the worker's random stream: both sample the same actions
-    assert np.array_equal(plain.collect()[1], data[1])
+    assert np.array_equal(plain_actions, data[1])
     plain_stats = plain.gradient(*data)
     stats = anchored.gradient(*data)
     assert plain_stats[-1] == 0.0 and stats[-1] == pytest.approx(0.0, abs=1e-7)

@@ -1,0 +1,221 @@
+"""Why episodes fail: replay a checkpoint's evaluation episodes and say what happened in each.
+
+    python -m a3c.tools.episodes runs/reference/model.pt --episodes 100 --json runs/reference/episodes.json
+    python -m a3c.tools.episodes runs/reference/model.pt --seeds 1000050 1000008
+
+Each episode is played as a3c.evaluate plays it (same seeds, greedy policy, the same wrappers), by default on
+FastCarRacing, whose pixels, and so whose actions and returns, are the stock env's; --stock uses the stock env.
+Per agent step it reads the game's state: the car's pose and speed, the tile nearest to it and whether a wheel
+is on the road. An episode then gets one outcome:
+
+  clean          every tile visited, the episode ends there (its frames cap its score: 1000 - 0.1 frames)
+  off playfield  the car left the playfield: -100 and the end
+  skipped        at the 1000-frame limit with tiles left behind: tiles the car passed without touching, and
+                 never came back for (gymnasium's lap check never fires, so only every tile ends an episode)
+  wrong way      turned round (after a spin) and drove against the loop's direction for WRONG_WAY_STEPS or more
+  short          at the limit without skipping, still on its way round: too slow, or lost time spinning
+
+A spin is a stretch of at least SPIN_STEPS agent steps with the car heading more than 90 degrees away from the
+track's direction. Skipped tiles are reported with the track's turn around them (degrees over 5 tiles either
+side), which tells a cut corner from a straight.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from a3c import exit_with
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+SPIN_STEPS = 3  # agent steps facing backwards: 12 frames at the default repeat, longer than a wobble
+TURN_SPAN = 5  # tiles either side of a skipped one over which the track's turn is measured
+WRONG_WAY_STEPS = 25  # agent steps facing backwards (100 frames): no longer a spin, the car drives the wrong way
+START_STEPS = 10  # agent steps at the start in which the tiles behind the car may be touched
+
+
+def heading_error(car_angle: float, track_beta: float) -> float:
+    """|angle| in [0, pi] between the car's nose and the track's direction at a tile.
+
+    The two share one convention: stock places the car at the first track point with its angle set to that
+    point's beta (the nose along (-sin beta, cos beta), the road's lateral direction being (cos beta, sin beta))."""
+    d = (car_angle - track_beta) % (2 * math.pi)
+    return min(d, 2 * math.pi - d)
+
+
+def track_turn(betas: np.ndarray, index: int, span: int = TURN_SPAN) -> float:
+    """Degrees the track turns from `span` tiles before `index` to `span` tiles after it (the track is a loop)."""
+    n = len(betas)
+    before, after = betas[(index - span) % n], betas[(index + span) % n]
+    d = (after - before + math.pi) % (2 * math.pi) - math.pi
+    return abs(math.degrees(d))
+
+
+def runs_of(indices: list[int]) -> list[list[int]]:
+    """Consecutive stretches of sorted tile indices: [3, 4, 9] -> [[3, 4], [9]]."""
+    out: list[list[int]] = []
+    for i in indices:
+        if out and i == out[-1][-1] + 1:
+            out[-1].append(i)
+        else:
+            out.append([i])
+    return out
+
+
+def classify(visited: np.ndarray, furthest: int, terminated: bool, off_playfield: bool, backwards: int) -> str:
+    """The outcome of one episode from its end state and its longest stretch facing backwards (see the module
+    docstring)."""
+    if off_playfield:
+        return "off playfield"
+    if terminated and visited.all():
+        return "clean"
+    if backwards >= WRONG_WAY_STEPS:
+        return "wrong way"
+    behind = np.flatnonzero(~visited[: furthest + 1])
+    return "skipped" if len(behind) else "short"
+
+
+def play(env, act, seed: int) -> dict:
+    """One episode as a3c.evaluate.run_episode plays it, with the game's state read at every agent step."""
+    import torch
+    from gymnasium.envs.box2d.car_racing import PLAYFIELD
+
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    torch.manual_seed(seed)
+    game = env.unwrapped
+    track = np.array([(x, y) for _, _, x, y in game.track])
+    betas = np.array([beta for _, beta, _, _ in game.track])
+    n = len(track)
+    first_visit = np.full(n, -1)
+    forward_visit = np.zeros(n, dtype=bool)  # first touched with the nose along the loop's direction
+    steps, backwards, longest_backwards, spins, off_road, speeds, seen = 0, 0, 0, 0, 0, [], 0
+    while True:
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        steps += 1
+        car = game.car.hull
+        x, y = car.position
+        nearest = int(np.argmin(np.hypot(track[:, 0] - x, track[:, 1] - y)))
+        facing_back = heading_error(car.angle, betas[nearest]) > math.pi / 2
+        if game.tile_visited_count != seen:
+            seen = game.tile_visited_count
+            new = np.flatnonzero(np.array([tile.road_visited for tile in game.road]) & (first_visit < 0))
+            first_visit[new], forward_visit[new] = steps, not facing_back
+        if facing_back:
+            backwards += 1
+            spins += backwards == SPIN_STEPS
+            longest_backwards = max(longest_backwards, backwards)
+        else:
+            backwards = 0
+        off_road += not any(w.tiles for w in game.car.wheels)
+        speeds.append(float(np.hypot(*car.linearVelocity)))
+        if terminated or truncated:
+            break
+    visited = first_visit >= 0
+    # Progress is the furthest tile touched driving forwards, leaving out the loop's last tiles, which the
+    # car's rear can touch at the start (it starts on tile 0, facing the loop's direction).
+    tail_at_start = (np.arange(n) > n // 2) & (first_visit >= 0) & (first_visit <= START_STEPS)
+    reached = np.flatnonzero(forward_visit & ~tail_at_start)
+    furthest = int(reached.max()) if len(reached) else 0
+    off_playfield = bool(terminated and (abs(x) > PLAYFIELD or abs(y) > PLAYFIELD))
+    frames = int(info["episode"]["l"])
+    skipped = [int(i) for i in np.flatnonzero(~visited[: furthest + 1])]
+    return {
+        "seed": seed,
+        "return": float(info["episode"]["r"]),
+        "frames": frames,
+        "outcome": classify(visited, furthest, bool(terminated), off_playfield, longest_backwards),
+        "tiles": len(visited),
+        "visited": int(visited.sum()),
+        "skipped": [
+            {"tiles": run, "turn_degrees": round(track_turn(betas, run[len(run) // 2]), 1)} for run in runs_of(skipped)
+        ],
+        "unreached": int(len(visited) - 1 - furthest) if not visited.all() else 0,
+        "spins": int(spins),
+        "longest_backwards_steps": int(longest_backwards),
+        "off_road_share": off_road / steps,
+        "mean_speed": float(np.mean(speeds)),
+    }
+
+
+def table(results: list[dict]) -> str:
+    """Counts per outcome, the clean laps' frames, and one line per episode that is not clean, worst first."""
+    lines = []
+    returns = np.array([r["return"] for r in results])
+    for name in ("clean", "skipped", "wrong way", "short", "off playfield"):
+        picked = [r for r in results if r["outcome"] == name]
+        if picked:
+            rets = np.array([r["return"] for r in picked])
+            lines.append(f"{name:<14} {len(picked):>4} episodes, return {rets.mean():7.1f} (min {rets.min():.1f})")
+    clean = np.array([r["frames"] for r in results if r["outcome"] == "clean"])
+    if len(clean):
+        lines.append(
+            f"clean laps: {clean.mean():.0f} frames on average ({clean.min()}-{clean.max()}), so a score of "
+            f"{1000 - 0.1 * clean.mean():.1f} if every episode were one"
+        )
+    lines.append(f"all: {returns.mean():.1f} ± {returns.std():.1f} over {len(results)} episodes")
+    lines.append(
+        f"{'seed':>8} {'return':>7} {'outcome':<14} {'visited':>8} {'spins':>5} {'back':>5} {'off road':>8}  "
+        "skipped tiles (first+count at the track's turn there)"
+    )
+    for r in sorted(results, key=lambda r: r["return"]):
+        if r["outcome"] == "clean":
+            continue
+        skipped = ", ".join(f"{s['tiles'][0]}+{len(s['tiles'])} at {s['turn_degrees']:.0f}°" for s in r["skipped"])
+        lines.append(
+            f"{r['seed']:>8} {r['return']:7.1f} {r['outcome']:<14} {r['visited']:>4}/{r['tiles']:<3} {r['spins']:>5} "
+            f"{r['longest_backwards_steps']:>5} {r['off_road_share']:8.0%}  {skipped}"
+            + (f"; {r['unreached']} not reached" if r["unreached"] and r["outcome"] != "off playfield" else "")
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from a3c.evaluate import DEFAULT_SEED
+
+    p = argparse.ArgumentParser(prog="a3c.tools.episodes", description=__doc__.split("\n\n")[0])
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--episodes", type=int, default=100, help="episodes from --seed on, as a3c.evaluate plays them")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="these seeds instead of --episodes")
+    p.add_argument("--stock", action="store_true", help="play on the stock env (slower, the same episodes)")
+    p.add_argument("--json", type=Path, default=None, help="write every episode's record here")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be at least 1, got {args.episodes}")
+    import torch
+
+    from a3c.checkpoint import CheckpointError, load_model
+    from a3c.evaluate import actor, make_eval_env
+
+    torch.set_num_threads(1)
+    try:
+        cfg, model, _ = load_model(args.checkpoint)
+    except CheckpointError as e:
+        print(f"a3c.tools.episodes: error: {e}", file=sys.stderr)
+        return 2
+    model.eval()
+    env = make_eval_env(cfg, fast=not args.stock)
+    act = actor(model, "greedy", env)
+    seeds = args.seeds or [args.seed + i for i in range(args.episodes)]
+    results = []
+    for seed in seeds:
+        results.append(play(env, act, seed))
+        r = results[-1]
+        print(f"seed {seed}  return {r['return']:7.1f}  {r['outcome']}", file=sys.stderr, flush=True)
+    env.close()
+    print(table(results))
+    if args.json:
+        args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "episodes": results}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    exit_with(main())

@@ -57,5 +57,5 @@ def test_a_car_that_never_moves_is_short_and_scores_its_first_tiles():
     r = play(env, lambda obs: brake, seed=3)
     env.close()
     assert r["frames"] == 1000 and r["outcome"] == "short"
-    assert 1 <= r["visited"] <= 3 and r["skipped"] == [] and r["spins"] == 0 and r["off_road_share"] == 0
+    assert 1 <= r["visited"] <= 3 and r["skipped"] == [] and r["spins"] == [] and r["off_road_share"] == 0
     assert r["return"] == pytest.approx(r["visited"] * 1000 / r["tiles"] - 100, abs=1e-6)

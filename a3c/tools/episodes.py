@@ -16,8 +16,10 @@ is on the road. An episode then gets one outcome:
   short          at the limit without skipping, still on its way round: too slow, or lost time spinning
 
 A spin is a stretch of at least SPIN_STEPS agent steps with the car heading more than 90 degrees away from the
-track's direction. Skipped tiles are reported with the track's turn around them (degrees over 5 tiles either
-side), which tells a cut corner from a straight.
+road's direction. For each one it records where the car last had all four wheels on the road, its speed there,
+and how far the road turns around that point (degrees, CORNER_SPAN), which tells a hairpin taken too fast from
+a wobble on a straight. Skipped tiles are reported with the road's turn around them (degrees over 5 tiles
+either side), which tells a cut corner from a straight.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 SPIN_STEPS = 3  # agent steps facing backwards: 12 frames at the default repeat, longer than a wobble
 TURN_SPAN = 5  # tiles either side of a skipped one over which the track's turn is measured
 WRONG_WAY_STEPS = 25  # agent steps facing backwards (100 frames): no longer a spin, the car drives the wrong way
+CORNER_SPAN = 8  # a spin's corner: the road's turn from 12 tiles before the last tile under all four wheels to 4 after
 START_STEPS = 10  # agent steps at the start in which the tiles behind the car may be touched
 
 
@@ -96,7 +99,8 @@ def play(env, act, seed: int) -> dict:
     n = len(track)
     first_visit = np.full(n, -1)
     forward_visit = np.zeros(n, dtype=bool)  # first touched with the nose along the loop's direction
-    steps, backwards, longest_backwards, spins, off_road, speeds, seen = 0, 0, 0, 0, 0, [], 0
+    steps, backwards, longest_backwards, off_road, speeds, seen = 0, 0, 0, 0, [], 0
+    spins, on_road_at = [], (0, 0, 0.0)  # the last step with all four wheels on the road: step, tile, speed
     while True:
         obs, _, terminated, truncated, info = env.step(act(obs))
         steps += 1
@@ -108,14 +112,29 @@ def play(env, act, seed: int) -> dict:
             seen = game.tile_visited_count
             new = np.flatnonzero(np.array([tile.road_visited for tile in game.road]) & (first_visit < 0))
             first_visit[new], forward_visit[new] = steps, not facing_back
+        speed = float(np.hypot(*car.linearVelocity))
+        speeds.append(speed)
+        wheels_on_road = sum(bool(w.tiles) for w in game.car.wheels)
+        if wheels_on_road == 4 and not facing_back:
+            on_road_at = (steps, nearest, speed)
         if facing_back:
             backwards += 1
-            spins += backwards == SPIN_STEPS
+            if backwards == SPIN_STEPS:  # where the car last had the road under it, and how fast it was going
+                step, tile, speed = on_road_at
+                turn = round(track_turn(betas, tile - CORNER_SPAN // 2, CORNER_SPAN), 1)
+                spins.append(
+                    {
+                        "step": steps - SPIN_STEPS + 1,
+                        "left_road_step": step,
+                        "tile": tile,
+                        "turn_degrees": turn,
+                        "speed": speed,
+                    }
+                )
             longest_backwards = max(longest_backwards, backwards)
         else:
             backwards = 0
-        off_road += not any(w.tiles for w in game.car.wheels)
-        speeds.append(float(np.hypot(*car.linearVelocity)))
+        off_road += wheels_on_road == 0
         if terminated or truncated:
             break
     visited = first_visit >= 0
@@ -138,7 +157,7 @@ def play(env, act, seed: int) -> dict:
             {"tiles": run, "turn_degrees": round(track_turn(betas, run[len(run) // 2]), 1)} for run in runs_of(skipped)
         ],
         "unreached": int(len(visited) - 1 - furthest) if not visited.all() else 0,
-        "spins": int(spins),
+        "spins": spins,
         "longest_backwards_steps": int(longest_backwards),
         "off_road_share": off_road / steps,
         "mean_speed": float(np.mean(speeds)),
@@ -161,18 +180,34 @@ def table(results: list[dict]) -> str:
             f"{1000 - 0.1 * clean.mean():.1f} if every episode were one"
         )
     lines.append(f"all: {returns.mean():.1f} ± {returns.std():.1f} over {len(results)} episodes")
+    first = [r["spins"][0] for r in results if r["spins"]]  # later ones follow from the first
+    if first:
+        turns = np.array([spin["turn_degrees"] for spin in first])
+        speeds = np.array([spin["speed"] for spin in first])
+        lines.append(
+            f"first spins: {len(first)} episodes; the road turned {np.median(turns):.0f} degrees where the car "
+            f"left it (median; {np.mean(turns >= 60):.0%} at 60 or more), at a speed of {np.median(speeds):.0f} "
+            f"(median; the episodes' mean speed {np.median([r['mean_speed'] for r in results]):.0f})"
+        )
     lines.append(
         f"{'seed':>8} {'return':>7} {'outcome':<14} {'visited':>8} {'spins':>5} {'back':>5} {'off road':>8}  "
-        "skipped tiles (first+count at the track's turn there)"
+        "first spin (road's turn, speed); skipped tiles (first+count at the road's turn there); tiles not reached"
     )
     for r in sorted(results, key=lambda r: r["return"]):
         if r["outcome"] == "clean":
             continue
-        skipped = ", ".join(f"{s['tiles'][0]}+{len(s['tiles'])} at {s['turn_degrees']:.0f}°" for s in r["skipped"])
+        notes = []
+        if r["spins"]:
+            notes.append(f"first spin at {r['spins'][0]['turn_degrees']:.0f}°, speed {r['spins'][0]['speed']:.0f}")
+        if r["skipped"]:
+            notes.append(
+                ", ".join(f"{s['tiles'][0]}+{len(s['tiles'])} at {s['turn_degrees']:.0f}°" for s in r["skipped"])
+            )
+        if r["unreached"] and r["outcome"] != "off playfield":
+            notes.append(f"{r['unreached']} not reached")
         lines.append(
-            f"{r['seed']:>8} {r['return']:7.1f} {r['outcome']:<14} {r['visited']:>4}/{r['tiles']:<3} {r['spins']:>5} "
-            f"{r['longest_backwards_steps']:>5} {r['off_road_share']:8.0%}  {skipped}"
-            + (f"; {r['unreached']} not reached" if r["unreached"] and r["outcome"] != "off playfield" else "")
+            f"{r['seed']:>8} {r['return']:7.1f} {r['outcome']:<14} {r['visited']:>4}/{r['tiles']:<3} {len(r['spins']):>5} "
+            f"{r['longest_backwards_steps']:>5} {r['off_road_share']:8.0%}  " + "; ".join(notes)
         )
     return "\n".join(lines)
 

@@ -59,3 +59,33 @@ def test_a_car_that_never_moves_is_short_and_scores_its_first_tiles():
     assert r["frames"] == 1000 and r["outcome"] == "short"
     assert 1 <= r["visited"] <= 3 and r["skipped"] == [] and r["spins"] == [] and r["off_road_share"] == 0
     assert r["return"] == pytest.approx(r["visited"] * 1000 / r["tiles"] - 100, abs=1e-6)
+
+
+def test_each_lost_lap_gets_one_cause_and_its_cost():
+    """The cost is counted against the clean laps' mean: here (930 + 920) / 2 = 925."""
+    from a3c.tools.episodes import cause, causes
+
+    def ep(ret, outcome, spins=(), skipped=()):
+        return {"return": ret, "outcome": outcome, "spins": list(spins), "skipped": list(skipped)}
+
+    spin = {"turn_degrees": 120.0, "speed": 70.0}
+    results = [
+        ep(930.0, "clean"),
+        ep(920.0, "clean"),
+        ep(600.0, "wrong way", [spin]),
+        ep(880.0, "skipped", [spin], [{"tiles": [5], "turn_degrees": 3.0}]),
+        ep(890.0, "skipped", [], [{"tiles": [7, 8], "turn_degrees": 130.0}]),
+        ep(895.0, "skipped", [], [{"tiles": [9], "turn_degrees": 20.0}]),
+    ]
+    assert [cause(r) for r in results] == [
+        "clean",
+        "clean",
+        "wrong way after a spin",
+        "skipped after a spin",  # the spin comes first, wherever the tiles were
+        "skipped: a hairpin cut",
+        "skipped: a bend under 60°",
+    ]
+    lines = causes(results)
+    assert "against 925.0" in lines[0]
+    assert lines[1].split()[:4] == ["wrong", "way", "after", "a"] and lines[1].split()[-1] == "325"  # 925 - 600
+    assert lines[-1].split()[0] == "clean" and lines[-1].split()[-1] == "0"  # +5 and -5

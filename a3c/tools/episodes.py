@@ -2,6 +2,7 @@
 
     python -m a3c.tools.episodes runs/reference/model.pt --episodes 100 --json runs/reference/episodes.json
     python -m a3c.tools.episodes runs/reference/model.pt --seeds 1000050 1000008
+    python -m a3c.tools.episodes --from-json runs/reference/episodes.json     # the table again
 
 Each episode is played as a3c.evaluate plays it (same seeds, greedy policy, the same wrappers), by default on
 FastCarRacing, whose pixels, and so whose actions and returns, are the stock env's; --stock uses the stock env.
@@ -164,6 +165,35 @@ def play(env, act, seed: int) -> dict:
     }
 
 
+HAIRPIN_DEGREES = 60  # skipped tiles where the road turns at least this much: a corner cut
+
+
+def cause(r: dict) -> str:
+    """What cost an episode its clean lap: the first spin, if there was one, else where the tiles were skipped."""
+    spun = " after a spin" if r["spins"] else ""
+    if r["outcome"] != "skipped":
+        return r["outcome"] + spun
+    if spun:
+        return "skipped" + spun
+    if any(s["turn_degrees"] >= HAIRPIN_DEGREES for s in r["skipped"]):
+        return "skipped: a hairpin cut"
+    return "skipped: a bend under 60°"
+
+
+def causes(results: list[dict]) -> list[str]:
+    """Episodes per cause, and the points each cause cost against the clean laps' mean."""
+    clean = [r["return"] for r in results if r["outcome"] == "clean"]
+    par = float(np.mean(clean)) if clean else 1000.0
+    groups: dict[str, list[float]] = {}
+    for r in results:
+        groups.setdefault(cause(r), []).append(r["return"])
+    lines = [f"{'cause':<28} {'episodes':>8} {'mean':>7} {'min':>7} {'points lost':>11}  (against {par:.1f})"]
+    for name, rets in sorted(groups.items(), key=lambda kv: -sum(par - x for x in kv[1])):
+        rets = np.array(rets)
+        lines.append(f"{name:<28} {len(rets):>8} {rets.mean():7.1f} {rets.min():7.1f} {np.sum(par - rets):11.0f}")
+    return lines
+
+
 def table(results: list[dict]) -> str:
     """Counts per outcome, the clean laps' frames, and one line per episode that is not clean, worst first."""
     lines = []
@@ -180,6 +210,7 @@ def table(results: list[dict]) -> str:
             f"{1000 - 0.1 * clean.mean():.1f} if every episode were one"
         )
     lines.append(f"all: {returns.mean():.1f} ± {returns.std():.1f} over {len(results)} episodes")
+    lines.extend(causes(results))
     first = [r["spins"][0] for r in results if r["spins"]]  # later ones follow from the first
     if first:
         turns = np.array([spin["turn_degrees"] for spin in first])
@@ -216,13 +247,19 @@ def main(argv=None) -> int:
     from a3c.evaluate import DEFAULT_SEED
 
     p = argparse.ArgumentParser(prog="a3c.tools.episodes", description=__doc__.split("\n\n")[0])
-    p.add_argument("checkpoint", type=Path)
+    p.add_argument("checkpoint", type=Path, nargs="?", help="the checkpoint to play (not with --from-json)")
     p.add_argument("--episodes", type=int, default=100, help="episodes from --seed on, as a3c.evaluate plays them")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="these seeds instead of --episodes")
     p.add_argument("--stock", action="store_true", help="play on the stock env (slower, the same episodes)")
     p.add_argument("--json", type=Path, default=None, help="write every episode's record here")
+    p.add_argument("--from-json", type=Path, default=None, help="print the table of a saved --json, playing nothing")
     args = p.parse_args(argv)
+    if args.from_json:
+        print(table(json.loads(args.from_json.read_text())["episodes"]))
+        return 0
+    if args.checkpoint is None:
+        p.error("give a checkpoint to play, or --from-json")
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     import torch

@@ -36,8 +36,9 @@ G_ADV_RMS, G_LOSS_SCALE = G_INTS + 4, G_INTS + 5
 G_DORMANT = G_INTS + 6  # the worker's fraction of hidden units that have stopped firing (worker.DormantUnits)
 G_ENTROPY_COEF = G_INTS + 7  # the entropy weight the rollout's loss used (adapted with --entropy-target)
 G_ANCHOR_KL = G_INTS + 8  # KL(anchor || policy) on the rollout's states (0 without --anchor-coef)
-G_STATS = slice(G_POLICY_LOSS, G_ANCHOR_KL + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
-G_EP_RETURN = G_INTS + 9
+G_ANCHOR_WEIGHT = G_INTS + 9  # the weight the KL had in the rollout's loss (loss.anchor_weight)
+G_STATS = slice(G_POLICY_LOSS, G_ANCHOR_WEIGHT + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
+G_EP_RETURN = G_INTS + 10
 GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 
 # Params header: int32 slots.
@@ -81,6 +82,7 @@ class GradientMessage(Message):
         dormant=0.0,
         entropy_coef=0.0,
         anchor_kl=0.0,
+        anchor_weight=0.0,
         episodes=(),
         env_restarts=0,
     ):
@@ -88,7 +90,10 @@ class GradientMessage(Message):
             raise ValueError(f"at most {MAX_EPISODES} episodes fit in one message, got {len(episodes)}")
         self.ints[[G_VERSION, G_STEPS, G_FRAMES, G_EPISODES]] = version, steps, frames, len(episodes)
         self.ints[[G_STATUS, G_ENV_RESTARTS]] = STATUS_OK, env_restarts
-        stats = policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef, anchor_kl
+        stats = (
+            *(policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef),
+            *(anchor_kl, anchor_weight),
+        )
         self.header[G_STATS] = stats
         for i, (ret, length) in enumerate(episodes):
             self.header[G_EP_RETURN + i] = ret

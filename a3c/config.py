@@ -70,9 +70,11 @@ class Config:
     on a near-deterministic one (the adapted weight is not checkpointed: a resume starts it again from
     --entropy-coef); 0: the weight stays --entropy-coef"""
     anchor_coef: float = 0.0
-    """> 0: weight of KL(anchor || policy) in the loss, where the anchor is an exponential average of the
-    parameters over the last --anchor-horizon updates, so that a few updates cannot move the policy far from
-    where it has been (the anchor is not checkpointed: a resume starts it at the resumed weights); 0: off"""
+    """> 0: add KL(anchor || policy) to the loss, where the anchor is an exponential average of the parameters
+    over the last --anchor-horizon updates, so that a few updates cannot move the policy far from where it has
+    been; its weight is this times the advantages' running RMS (over --advantage-norm's divisor), so it keeps
+    its size next to the policy term as the returns grow (the anchor is not checkpointed: a resume starts it
+    at the resumed weights); 0: off"""
     anchor_horizon: float = 100.0
     """rank 0's updates that the anchor's average spans (its time constant)"""
     value_coef: float = 0.5

@@ -65,7 +65,12 @@ class AdvantageScale:
         """Fold in one rollout's advantages; return the scale to divide that rollout's loss terms by."""
         self.mean_square = self.DECAY * self.mean_square + (1 - self.DECAY) * float(np.mean(advantages**2))
         self.weight = self.DECAY * self.weight + (1 - self.DECAY)
-        return max(float(np.sqrt(self.mean_square / self.weight)), self.FLOOR)
+        return max(self.rms, self.FLOOR)
+
+    @property
+    def rms(self) -> float:
+        """The running RMS itself (bias-corrected, no floor); 0 before the first rollout."""
+        return float(np.sqrt(self.mean_square / self.weight)) if self.weight else 0.0
 
 
 class EntropyWeight:
@@ -93,6 +98,12 @@ class EntropyWeight:
         self.log_weight = float(np.clip(step, *np.log(self.BOUNDS)))
 
 
+def anchor_weight(coef: float, advantage_rms: float, scale: float) -> float:
+    """The KL term's weight: coef times the advantages' running RMS, over what the policy term was divided by
+    (--advantage-norm's scale, else 1), so that coef is the KL's weight next to a policy term of unit advantages."""
+    return coef * advantage_rms / scale
+
+
 def anchor_kl(logits: torch.Tensor, anchor_logits: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
     """mean over the rollout of KL(anchor || policy): what the anchored policy would lose by acting as now.
 
@@ -111,6 +122,12 @@ class PolicyAnchor:
     (runs/EXPERIMENTS.md), and the policy gradient cannot bring a deterministic policy back. --anchor-coef
     adds the KL divergence from this copy to the loss: a pull back towards where the policy was over the last
     `horizon` updates, which fast change meets and slow learning barely feels.
+
+    The pull is a drag on every change, so it must keep its size relative to the policy term, whose gradient
+    grows with the advantages (their RMS goes from about 0.3 at the start to 3-7 once the car drives). With a
+    fixed weight of 1 or 3 the policy stayed uniform (entropy 1.37 of 1.39) for 0.4 M frames, where every run
+    without it had learned (runs/EXPERIMENTS.md); the worker multiplies the weight by the advantages' running
+    RMS (anchor_weight).
     """
 
     def __init__(self, cfg, obs_shape: tuple[int, ...], n_actions: int, horizon: float):

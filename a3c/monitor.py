@@ -23,6 +23,7 @@ UPDATE_TAGS = (
     "model/dormant_units",
     "losses/entropy_coef",
     "losses/anchor_kl",
+    "losses/anchor_weight",
 )
 
 

@@ -14,7 +14,7 @@ from mpi4py import MPI
 import envs
 from a3c import comm
 from a3c.config import Config, worker_seed
-from a3c.loss import AdvantageScale, EntropyWeight, PolicyAnchor, a3c_loss, anchor_kl, nstep_returns
+from a3c.loss import AdvantageScale, EntropyWeight, PolicyAnchor, a3c_loss, anchor_kl, anchor_weight, nstep_returns
 from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, policy_distribution, units_fired
 from a3c.shutdown import StopRequest
 
@@ -75,7 +75,8 @@ class Rollout:
         flatten_parameters(self.model, self.params_msg.payload, self.grad_msg.payload)
         self.episode_steps = 0
         self.restarts = 0
-        self.advantage_scale = AdvantageScale() if cfg.advantage_norm == "running" else None
+        # the advantages' running RMS: --advantage-norm's divisor, and a factor of the anchor's weight
+        self.advantage_scale = AdvantageScale()
         self.dormant = DormantUnits(self.model)
         self.entropy_weight = EntropyWeight(cfg.entropy_coef, cfg.entropy_target) if cfg.entropy_target else None
         self.anchor = PolicyAnchor(cfg, self.obs.shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
@@ -141,7 +142,8 @@ class Rollout:
         bootstrap = 0.0 if terminated else float(values[-1].detach())
         returns = nstep_returns(rewards, bootstrap, cfg.gamma)
         advantages = returns - values[:-1].detach().numpy()
-        scale = self.advantage_scale.update(advantages) if self.advantage_scale else 1.0
+        floored = self.advantage_scale.update(advantages)
+        scale = floored if cfg.advantage_norm == "running" else 1.0
         entropy_coef = self.entropy_weight.weight if self.entropy_weight else cfg.entropy_coef
         loss, policy_loss, value_loss, entropy = a3c_loss(
             logits[:-1],
@@ -155,10 +157,11 @@ class Rollout:
         )
         if self.entropy_weight:
             self.entropy_weight.update(float(entropy))
-        kl = 0.0
+        kl, kl_weight = 0.0, 0.0
         if self.anchor:
             kl_term = anchor_kl(logits[:-1], self.anchor.logits(torch.from_numpy(obs[:-1])), cfg.policy)
-            loss = loss + cfg.anchor_coef * kl_term
+            kl_weight = anchor_weight(cfg.anchor_coef, self.advantage_scale.rms, scale)
+            loss = loss + kl_weight * kl_term
             kl = float(kl_term.detach())
         self.grad_msg.payload[:] = 0.0
         loss.backward()
@@ -174,6 +177,7 @@ class Rollout:
             dormant,
             entropy_coef,
             kl,
+            kl_weight,
         )
 
 

@@ -96,7 +96,7 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     assert np.array_equal(plain_actions, data[1])
     plain_stats = plain.gradient(*data)
     stats = anchored.gradient(*data)
-    assert plain_stats[-1] == 0.0 and stats[-1] == pytest.approx(0.0, abs=1e-7)
+    assert plain_stats[-2] == 0.0 and stats[-2] == pytest.approx(0.0, abs=1e-7)  # the KL
     np.testing.assert_allclose(anchored.grad_msg.payload, plain.grad_msg.payload, rtol=1e-5, atol=1e-7)
 
     # the policy head starts near 0 (uniform), so move every weight, not just scale them
@@ -105,5 +105,24 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     anchored.anchor.follow(elsewhere, version=10_000)  # 10,000 updates at a horizon of 100: all the way there
     np.testing.assert_allclose(anchored.anchor.weights, elsewhere, rtol=1e-6)
     stats = anchored.gradient(*data)
-    assert stats[-1] > 0
+    assert stats[-2] > 0
     assert not np.allclose(anchored.grad_msg.payload, plain.grad_msg.payload, rtol=1e-5, atol=1e-7)
+
+
+def test_the_anchor_weight_follows_the_advantages_scale(monkeypatch):
+    """The KL's weight is coef x the advantages' running RMS (over --advantage-norm's divisor).
+
+    The scripted rollout (gamma 0.5, one reward of 1 per agent step, V = 7 everywhere, bootstrap V = 7) has the
+    returns 2.15625, 2.3125, 2.625, 3.25, 4.5, so advantages -4.84375, -4.6875, -4.375, -3.75, -2.5 and, after
+    one rollout, an RMS of sqrt(84.8877 / 5) = 4.120381: with --anchor-coef 0.5 a weight of 2.060190. With
+    --advantage-norm running the policy term is divided by that RMS too, and the weight is the coefficient."""
+    from a3c.loss import anchor_weight
+    from tests.test_returns import scripted_rollout
+
+    assert anchor_weight(0.5, 4.0, 2.0) == 1.0
+    for norm, expected in (("none", 0.5 * 4.120381), ("running", 0.5)):
+        rollout = scripted_rollout(monkeypatch, length=100, ending="running", anchor_coef=0.5, advantage_norm=norm)
+        rollout.received(version=0)
+        stats = rollout.gradient(*rollout.collect()[:4])
+        assert stats[4] == pytest.approx(4.120381, rel=1e-6)  # the rollout's own advantage RMS
+        assert stats[-1] == pytest.approx(expected, rel=1e-6)

@@ -71,6 +71,7 @@ TRACE_TAGS = (
     ("dormant", "model/dormant_units", "{:7.2f}"),
     ("ent coef", "losses/entropy_coef", "{:8.4f}"),
     ("anchor KL", "losses/anchor_kl", "{:9.4f}"),
+    ("anchor w", "losses/anchor_weight", "{:8.3f}"),
     ("lag", "policy/lag_mean", "{:5.2f}"),
     ("lr", "charts/learning_rate", "{:8.2e}"),
 )

@@ -77,6 +77,10 @@ class Config:
     at the resumed weights); 0: off"""
     anchor_horizon: float = 100.0
     """rank 0's updates that the anchor's average spans (its time constant)"""
+    anchor_slack: float = 0.0
+    """nats: the anchor pulls only on a rollout whose mean KL from it exceeds this, and then on the excess, so
+    the policy moves freely within this distance of where it has been (a trust region's radius); 0: it always
+    pulls"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
     max_grad_norm: float = 40.0
@@ -172,7 +176,7 @@ class Config:
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
         for name in (
             "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
-            "delay_compensation", "anchor_coef",
+            "delay_compensation", "anchor_coef", "anchor_slack",
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
@@ -182,6 +186,10 @@ class Config:
             raise ConfigError(f"--rmsprop-alpha must be in [0, 1), got {self.rmsprop_alpha}")
         if self.entropy_target and self.entropy_coef == 0:
             raise ConfigError("--entropy-target adapts --entropy-coef from where it starts; it cannot start at 0")
+        if not self.anchor_coef:
+            for name, off in (("anchor_slack", 0.0), ("anchor_horizon", 100.0)):
+                if getattr(self, name) != off:
+                    raise ConfigError(f"{flag(name)} shapes the anchor's pull, which is off: give --anchor-coef too")
         if self.update_clip and self.optimizer != "rmsprop":
             raise ConfigError(f"--update-clip bounds RMSProp's step; it does nothing with --optimizer {self.optimizer}")
         if self.seed < 0:
@@ -235,6 +243,7 @@ PREDATED = {
     "entropy_target": 0.0,
     "anchor_coef": 0.0,
     "anchor_horizon": 100.0,
+    "anchor_slack": 0.0,
 }
 
 

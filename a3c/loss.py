@@ -104,6 +104,11 @@ def anchor_weight(coef: float, advantage_rms: float, scale: float) -> float:
     return coef * advantage_rms / scale
 
 
+def anchor_penalty(kl: torch.Tensor, slack: float) -> torch.Tensor:
+    """The part of the rollout's mean KL beyond `slack`: 0, with no gradient, while the policy stays within it."""
+    return torch.relu(kl - slack)
+
+
 def anchor_kl(logits: torch.Tensor, anchor_logits: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
     """mean over the rollout of KL(anchor || policy): what the anchored policy would lose by acting as now.
 

@@ -14,7 +14,16 @@ from mpi4py import MPI
 import envs
 from a3c import comm
 from a3c.config import Config, worker_seed
-from a3c.loss import AdvantageScale, EntropyWeight, PolicyAnchor, a3c_loss, anchor_kl, anchor_weight, nstep_returns
+from a3c.loss import (
+    AdvantageScale,
+    EntropyWeight,
+    PolicyAnchor,
+    a3c_loss,
+    anchor_kl,
+    anchor_penalty,
+    anchor_weight,
+    nstep_returns,
+)
 from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, policy_distribution, units_fired
 from a3c.shutdown import StopRequest
 
@@ -161,7 +170,7 @@ class Rollout:
         if self.anchor:
             kl_term = anchor_kl(logits[:-1], self.anchor.logits(torch.from_numpy(obs[:-1])), cfg.policy)
             kl_weight = anchor_weight(cfg.anchor_coef, self.advantage_scale.rms, scale)
-            loss = loss + kl_weight * kl_term
+            loss = loss + kl_weight * anchor_penalty(kl_term, cfg.anchor_slack)
             kl = float(kl_term.detach())
         self.grad_msg.payload[:] = 0.0
         loss.backward()

@@ -126,3 +126,26 @@ def test_the_anchor_weight_follows_the_advantages_scale(monkeypatch):
         stats = rollout.gradient(*rollout.collect()[:4])
         assert stats[4] == pytest.approx(4.120381, rel=1e-6)  # the rollout's own advantage RMS
         assert stats[-1] == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_slack_lets_the_policy_move_freely_within_it():
+    from a3c.loss import anchor_penalty
+
+    inside = torch.tensor(0.05, requires_grad=True)
+    penalty = anchor_penalty(inside, 0.1)
+    penalty.backward()
+    assert float(penalty) == 0.0 and float(inside.grad) == 0.0
+    beyond = torch.tensor(0.3, requires_grad=True)
+    penalty = anchor_penalty(beyond, 0.1)
+    penalty.backward()
+    assert float(penalty) == pytest.approx(0.2) and float(beyond.grad) == 1.0  # the excess, at full weight
+    assert float(anchor_penalty(torch.tensor(0.3), 0.0)) == pytest.approx(0.3)  # no slack: the KL itself
+
+
+def test_anchor_options_without_the_anchor_are_refused():
+    from a3c.config import ConfigError
+
+    for options in ({"anchor_slack": 0.05}, {"anchor_horizon": 50.0}):
+        with pytest.raises(ConfigError, match="give --anchor-coef too"):
+            Config(**options).validate()
+    Config(anchor_coef=1.0, anchor_slack=0.05, anchor_horizon=50.0).validate()

@@ -50,8 +50,9 @@ def test_cli_sets_fields():
         (["--action-repeat", "0"], "--action-repeat"),
         (["--checkpoint-interval", "-5"], "--checkpoint-interval"),
         (["--anchor-coef", "-1"], "--anchor-coef"),
-        (["--anchor-horizon", "0"], "--anchor-horizon"),
-        (["--anchor-horizon", "inf"], "--anchor-horizon"),
+        (["--anchor-coef", "1", "--anchor-horizon", "0"], "--anchor-horizon"),
+        (["--anchor-coef", "1", "--anchor-horizon", "inf"], "--anchor-horizon"),
+        (["--anchor-coef", "1", "--anchor-slack", "-0.1"], "--anchor-slack"),
     ],
 )
 def test_nonsense_is_refused_naming_the_option(argv, option):

@@ -17,7 +17,7 @@ def test_the_kl_from_the_anchor_and_its_gradient_by_hand():
     # d/dlogits of sum q (log q - log p) = p - q = (1/4, -1/4), over a rollout of one step.
     logits = torch.tensor([[math.log(3.0), 0.0]], dtype=torch.float64, requires_grad=True)
     kl = anchor_kl(logits, torch.zeros(1, 2, dtype=torch.float64))
-    assert float(kl) == pytest.approx(0.5 * math.log(4 / 3), rel=1e-12)
+    assert float(kl.detach()) == pytest.approx(0.5 * math.log(4 / 3), rel=1e-12)
     kl.backward()
     assert logits.grad[0].tolist() == pytest.approx([0.25, -0.25], rel=1e-12)
 
@@ -29,20 +29,20 @@ def test_the_pull_is_strong_when_a_deterministic_anchor_is_left():
     anchor = torch.tensor([[30.0, 0.0]], dtype=torch.float64)  # q(0) = 1 - 9.4e-14
     logits = torch.zeros(1, 2, dtype=torch.float64, requires_grad=True)
     kl = anchor_kl(logits, anchor)
-    assert float(kl) == pytest.approx(math.log(2), rel=1e-9)
+    assert float(kl.detach()) == pytest.approx(math.log(2), rel=1e-9)
     kl.backward()
     assert logits.grad[0].tolist() == pytest.approx([-0.5, 0.5], rel=1e-9)
     # and it is 0, with a zero gradient, where the policy is the anchor
     same = torch.tensor([[1.0, -2.0]], dtype=torch.float64, requires_grad=True)
     kl = anchor_kl(same, same.detach().clone())
     kl.backward()
-    assert float(kl) == pytest.approx(0.0, abs=1e-15)
+    assert float(kl.detach()) == pytest.approx(0.0, abs=1e-15)
     assert same.grad.abs().max() < 1e-15
 
 
 def test_the_beta_policy_has_a_kl_from_its_anchor_too():
     # two Beta dimensions; the KL of a distribution from itself is 0, and from another one it is positive
-    out = torch.tensor([[0.3, -0.2, 1.0, 0.5]], requires_grad=True)
+    out = torch.tensor([[0.3, -0.2, 1.0, 0.5]])
     assert float(anchor_kl(out, out.detach(), "beta")) == pytest.approx(0.0, abs=1e-6)
     assert float(anchor_kl(out, out.detach() + 0.5, "beta")) > 0.01
 

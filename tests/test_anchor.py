@@ -134,11 +134,11 @@ def test_the_slack_lets_the_policy_move_freely_within_it():
     inside = torch.tensor(0.05, requires_grad=True)
     penalty = anchor_penalty(inside, 0.1)
     penalty.backward()
-    assert float(penalty) == 0.0 and float(inside.grad) == 0.0
+    assert float(penalty.detach()) == 0.0 and float(inside.grad) == 0.0
     beyond = torch.tensor(0.3, requires_grad=True)
     penalty = anchor_penalty(beyond, 0.1)
     penalty.backward()
-    assert float(penalty) == pytest.approx(0.2) and float(beyond.grad) == 1.0  # the excess, at full weight
+    assert float(penalty.detach()) == pytest.approx(0.2) and float(beyond.grad) == 1.0  # the excess, at full weight
     assert float(anchor_penalty(torch.tensor(0.3), 0.0)) == pytest.approx(0.3)  # no slack: the KL itself
 
 

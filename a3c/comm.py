@@ -91,9 +91,9 @@ class GradientMessage(Message):
         self.ints[[G_VERSION, G_STEPS, G_FRAMES, G_EPISODES]] = version, steps, frames, len(episodes)
         self.ints[[G_STATUS, G_ENV_RESTARTS]] = STATUS_OK, env_restarts
         stats = (
-            *(policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef),
-            *(anchor_kl, anchor_weight),
-        )
+            policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef, anchor_kl,
+            anchor_weight,
+        )  # fmt: skip
         self.header[G_STATS] = stats
         for i, (ret, length) in enumerate(episodes):
             self.header[G_EP_RETURN + i] = ret

@@ -187,8 +187,8 @@ class Config:
         if self.entropy_target and self.entropy_coef == 0:
             raise ConfigError("--entropy-target adapts --entropy-coef from where it starts; it cannot start at 0")
         if not self.anchor_coef:
-            for name, off in (("anchor_slack", 0.0), ("anchor_horizon", 100.0)):
-                if getattr(self, name) != off:
+            for name in ("anchor_slack", "anchor_horizon"):
+                if getattr(self, name) != DEFAULTS[name]:
                     raise ConfigError(f"{flag(name)} shapes the anchor's pull, which is off: give --anchor-coef too")
         if self.update_clip and self.optimizer != "rmsprop":
             raise ConfigError(f"--update-clip bounds RMSProp's step; it does nothing with --optimizer {self.optimizer}")
@@ -233,6 +233,7 @@ class Config:
 
 # Options that had another name before, as config.json and the CLI may still give them: {old: now}.
 RENAMED = {"total_steps": "total_frames"}
+DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config)}
 PREDATED = {
     "delay_compensation": 0.0,
     "activation": "relu",

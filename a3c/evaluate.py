@@ -87,8 +87,9 @@ def actor(model, policy: str, env=None):
     return act
 
 
-def run_episode(env, act, seed: int) -> tuple[float, int]:
-    """(raw return, frames) of one episode played by act(obs) -> action."""
+def run_episode(env, act, seed: int, after_step=None) -> tuple[float, int]:
+    """(raw return, frames) of one episode played by act(obs) -> action; after_step(terminated, truncated), if
+    given, is called after every agent step (a3c.tools.episodes reads the game's state there)."""
     import torch
 
     # Everything random is seeded per episode, so the scores do not depend on how many ranks share the work.
@@ -97,6 +98,8 @@ def run_episode(env, act, seed: int) -> tuple[float, int]:
     torch.manual_seed(seed)
     while True:
         obs, _, terminated, truncated, info = env.step(act(obs))
+        if after_step is not None:
+            after_step(terminated, truncated)
         if terminated or truncated:
             return float(info["episode"]["r"]), int(info["episode"]["l"])
 

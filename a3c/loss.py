@@ -153,7 +153,8 @@ class PolicyAnchor:
             self.weights[:] = params
         else:
             tau = 1.0 - np.exp(-max(version - self.version, 0) / self.horizon)
-            self.weights += np.float32(tau) * (params - self.weights)
+            # one pass in place: no temporaries of the network's size on every rollout
+            torch.from_numpy(self.weights).lerp_(torch.from_numpy(params), float(tau))
         self.version = version
 
     def logits(self, obs: torch.Tensor) -> torch.Tensor:

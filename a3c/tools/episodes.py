@@ -86,44 +86,48 @@ def classify(visited: np.ndarray, furthest: int, terminated: bool, off_playfield
     return "skipped" if len(behind) else "short"
 
 
-def play(env, act, seed: int) -> dict:
-    """One episode as a3c.evaluate.run_episode plays it, with the game's state read at every agent step."""
-    import torch
-    from gymnasium.envs.box2d.car_racing import PLAYFIELD
+class Reader:
+    """Reads the game's state after each agent step of one episode (a3c.evaluate.run_episode's after_step)."""
 
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    torch.manual_seed(seed)
-    game = env.unwrapped
-    track = np.array([(x, y) for _, _, x, y in game.track])
-    betas = np.array([beta for _, beta, _, _ in game.track])
-    n = len(track)
-    first_visit = np.full(n, -1)
-    forward_visit = np.zeros(n, dtype=bool)  # first touched with the nose along the loop's direction
-    steps, backwards, longest_backwards, off_road, speeds, seen = 0, 0, 0, 0, [], 0
-    spins, on_road_at = [], (0, 0, 0.0)  # the last step with all four wheels on the road: step, tile, speed
-    while True:
-        obs, _, terminated, truncated, info = env.step(act(obs))
-        steps += 1
+    def __init__(self, env):
+        self.game = env.unwrapped
+        self.steps = 0
+
+    def _start(self) -> None:
+        """After the reset: the new track, and nothing seen on it yet."""
+        track = self.game.track
+        self.points = np.array([(x, y) for _, _, x, y in track])
+        self.betas = np.array([beta for _, beta, _, _ in track])
+        n = len(track)
+        self.first_visit = np.full(n, -1)
+        self.forward_visit = np.zeros(n, dtype=bool)  # first touched with the nose along the loop's direction
+        self.backwards, self.longest_backwards, self.off_road, self.speeds, self.seen = 0, 0, 0, [], 0
+        self.spins, self.on_road_at = [], (0, 0, 0.0)  # the last step with four wheels on the road: step, tile, speed
+
+    def __call__(self, terminated: bool, truncated: bool) -> None:
+        if self.steps == 0:
+            self._start()
+        self.steps += 1
+        game, steps = self.game, self.steps
         car = game.car.hull
-        x, y = car.position
-        nearest = int(np.argmin(np.hypot(track[:, 0] - x, track[:, 1] - y)))
-        facing_back = heading_error(car.angle, betas[nearest]) > math.pi / 2
-        if game.tile_visited_count != seen:
-            seen = game.tile_visited_count
-            new = np.flatnonzero(np.array([tile.road_visited for tile in game.road]) & (first_visit < 0))
-            first_visit[new], forward_visit[new] = steps, not facing_back
+        self.x, self.y = car.position
+        nearest = int(np.argmin(np.hypot(self.points[:, 0] - self.x, self.points[:, 1] - self.y)))
+        facing_back = heading_error(car.angle, self.betas[nearest]) > math.pi / 2
+        if game.tile_visited_count != self.seen:
+            self.seen = game.tile_visited_count
+            new = np.flatnonzero(np.array([tile.road_visited for tile in game.road]) & (self.first_visit < 0))
+            self.first_visit[new], self.forward_visit[new] = steps, not facing_back
         speed = float(np.hypot(*car.linearVelocity))
-        speeds.append(speed)
+        self.speeds.append(speed)
         wheels_on_road = sum(bool(w.tiles) for w in game.car.wheels)
         if wheels_on_road == 4 and not facing_back:
-            on_road_at = (steps, nearest, speed)
+            self.on_road_at = (steps, nearest, speed)
         if facing_back:
-            backwards += 1
-            if backwards == SPIN_STEPS:  # where the car last had the road under it, and how fast it was going
-                step, tile, speed = on_road_at
-                turn = round(track_turn(betas, tile - CORNER_SPAN // 2, CORNER_SPAN), 1)
-                spins.append(
+            self.backwards += 1
+            if self.backwards == SPIN_STEPS:  # where the car last had the road under it, and how fast it went
+                step, tile, speed = self.on_road_at
+                turn = round(track_turn(self.betas, tile - CORNER_SPAN // 2, CORNER_SPAN), 1)
+                self.spins.append(
                     {
                         "step": steps - SPIN_STEPS + 1,
                         "left_road_step": step,
@@ -132,37 +136,51 @@ def play(env, act, seed: int) -> dict:
                         "speed": speed,
                     }
                 )
-            longest_backwards = max(longest_backwards, backwards)
+            self.longest_backwards = max(self.longest_backwards, self.backwards)
         else:
-            backwards = 0
-        off_road += wheels_on_road == 0
-        if terminated or truncated:
-            break
-    visited = first_visit >= 0
-    # Progress is the furthest tile touched driving forwards, leaving out the loop's last tiles, which the
-    # car's rear can touch at the start (it starts on tile 0, facing the loop's direction).
-    tail_at_start = (np.arange(n) > n // 2) & (first_visit >= 0) & (first_visit <= START_STEPS)
-    reached = np.flatnonzero(forward_visit & ~tail_at_start)
-    furthest = int(reached.max()) if len(reached) else 0
-    off_playfield = bool(terminated and (abs(x) > PLAYFIELD or abs(y) > PLAYFIELD))
-    frames = int(info["episode"]["l"])
-    skipped = [int(i) for i in np.flatnonzero(~visited[: furthest + 1])]
-    return {
-        "seed": seed,
-        "return": float(info["episode"]["r"]),
-        "frames": frames,
-        "outcome": classify(visited, furthest, bool(terminated), off_playfield, longest_backwards),
-        "tiles": len(visited),
-        "visited": int(visited.sum()),
-        "skipped": [
-            {"tiles": run, "turn_degrees": round(track_turn(betas, run[len(run) // 2]), 1)} for run in runs_of(skipped)
-        ],
-        "unreached": int(len(visited) - 1 - furthest) if not visited.all() else 0,
-        "spins": spins,
-        "longest_backwards_steps": int(longest_backwards),
-        "off_road_share": off_road / steps,
-        "mean_speed": float(np.mean(speeds)),
-    }
+            self.backwards = 0
+        self.off_road += wheels_on_road == 0
+        self.terminated = bool(terminated)
+
+    def record(self, seed: int, ret: float, frames: int) -> dict:
+        """The episode's record, once it has ended."""
+        from gymnasium.envs.box2d.car_racing import PLAYFIELD
+
+        n, first_visit = len(self.betas), self.first_visit
+        visited = first_visit >= 0
+        # Progress is the furthest tile touched driving forwards, leaving out the loop's last tiles, which the
+        # car's rear can touch at the start (it starts on tile 0, facing the loop's direction).
+        tail_at_start = (np.arange(n) > n // 2) & (first_visit >= 0) & (first_visit <= START_STEPS)
+        reached = np.flatnonzero(self.forward_visit & ~tail_at_start)
+        furthest = int(reached.max()) if len(reached) else 0
+        off_playfield = self.terminated and (abs(self.x) > PLAYFIELD or abs(self.y) > PLAYFIELD)
+        skipped = [int(i) for i in np.flatnonzero(~visited[: furthest + 1])]
+        return {
+            "seed": seed,
+            "return": ret,
+            "frames": frames,
+            "outcome": classify(visited, furthest, self.terminated, off_playfield, self.longest_backwards),
+            "tiles": n,
+            "visited": int(visited.sum()),
+            "skipped": [
+                {"tiles": run, "turn_degrees": round(track_turn(self.betas, run[len(run) // 2]), 1)}
+                for run in runs_of(skipped)
+            ],
+            "unreached": int(n - 1 - furthest) if not visited.all() else 0,
+            "spins": self.spins,
+            "longest_backwards_steps": int(self.longest_backwards),
+            "off_road_share": self.off_road / self.steps,
+            "mean_speed": float(np.mean(self.speeds)),
+        }
+
+
+def play(env, act, seed: int) -> dict:
+    """One episode played by a3c.evaluate.run_episode itself, with the game's state read at every agent step."""
+    from a3c.evaluate import run_episode
+
+    reader = Reader(env)
+    ret, frames = run_episode(env, act, seed, after_step=reader)
+    return reader.record(seed, ret, frames)
 
 
 HAIRPIN_DEGREES = 60  # skipped tiles where the road turns at least this much: a corner cut

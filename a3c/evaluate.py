@@ -81,7 +81,7 @@ def actor(model, policy: str, env=None):
 
     def act(obs):
         with torch.no_grad():
-            action, *_ = model.get_action_and_value(torch.from_numpy(obs[None]), greedy=policy == "greedy")
+            action = model.act(torch.from_numpy(obs[None]), greedy=policy == "greedy")
         return action[0].numpy() if action.dim() > 1 else int(action[0])
 
     return act

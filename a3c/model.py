@@ -40,6 +40,18 @@ def policy_distribution(out: torch.Tensor, policy: str = "categorical"):
     return Categorical(logits=out)
 
 
+def sample_action(out: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
+    """One action per row of the head's output, drawn with torch's global generator.
+
+    For the softmax this is the draw Categorical(logits=out).sample() makes, without building the distribution
+    object and validating its arguments: on the acting path, one observation per call, that overhead costs
+    more than the draw itself.
+    """
+    if policy == "beta":
+        return policy_distribution(out, policy).sample()
+    return torch.multinomial(torch.softmax(out, -1), 1, True).squeeze(-1)
+
+
 def beta_concentrations(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(alpha, beta) per action dimension: softplus + 1 of the head's two halves."""
     alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)
@@ -115,6 +127,11 @@ class ActorCritic(nn.Module):
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)[1]
+
+    def act(self, obs: torch.Tensor, greedy: bool = False) -> torch.Tensor:
+        """The action alone: what evaluation and rollouts need, without the log-prob and entropy."""
+        out = self.forward(obs)[0]
+        return greedy_action(out, self.policy) if greedy else sample_action(out, self.policy)
 
     def get_action_and_value(self, obs: torch.Tensor, action: torch.Tensor | None = None, greedy: bool = False):
         out, value = self.forward(obs)

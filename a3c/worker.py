@@ -24,7 +24,7 @@ from a3c.loss import (
     anchor_weight,
     nstep_returns,
 )
-from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, policy_distribution, units_fired
+from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, sample_action, units_fired
 from a3c.shutdown import StopRequest
 
 
@@ -117,7 +117,7 @@ class Rollout:
             obs[t] = self.obs
             with torch.no_grad():
                 logits, _ = self.model(torch.from_numpy(self.obs[None]))
-                action = policy_distribution(logits, cfg.policy).sample()[0]
+                action = sample_action(logits, cfg.policy)[0]
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
                 actions[t] = (action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action).numpy()
             self.obs, rewards[t], terminated, truncated, info = self.env.step(actions[t])

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from a3c.config import Config
-from a3c.model import ActorCritic, flatten_parameters, num_parameters, units_fired
+from a3c.model import ActorCritic, flatten_parameters, num_parameters, sample_action, units_fired
 from a3c.optim import RMSpropTF, flat_state, make_optimizer, set_lr
 
 
@@ -23,6 +23,38 @@ def test_initial_policy_is_near_uniform():
     logits, _ = ActorCritic((4, 96, 96), 4)(torch.randint(0, 256, (8, 4, 96, 96), dtype=torch.uint8))
     probs = torch.softmax(logits, -1)
     assert torch.allclose(probs, torch.full_like(probs, 0.25), atol=0.02)
+
+
+def test_sampled_actions_follow_the_softmax():
+    # logits log(0.1), log(0.2), log(0.7) (plus a shift the softmax ignores): those are the probabilities.
+    logits = torch.log(torch.tensor([[0.1, 0.2, 0.7]])) + 3.0
+    torch.manual_seed(0)
+    draws = torch.cat([sample_action(logits) for _ in range(20000)])
+    assert draws.shape == (20000,)
+    freq = torch.bincount(draws, minlength=3).double() / len(draws)
+    # binomial std at n = 20000 is at most 0.0036; 0.012 is over 3 of them
+    assert torch.allclose(freq, torch.tensor([0.1, 0.2, 0.7], dtype=torch.float64), atol=0.012)
+
+
+def test_sampled_actions_are_the_draws_torchs_categorical_makes():
+    # Same generator state, same actions: runs seeded before the faster draw replay the same rollouts.
+    logits = torch.randn(64, 5, generator=torch.Generator().manual_seed(1)) * 2
+    torch.manual_seed(7)
+    ours = torch.stack([sample_action(logits) for _ in range(50)])
+    torch.manual_seed(7)
+    theirs = torch.stack([torch.distributions.Categorical(logits=logits).sample() for _ in range(50)])
+    assert torch.equal(ours, theirs)
+
+
+def test_act_is_the_greedy_action_or_a_sample():
+    torch.manual_seed(0)
+    model = ActorCritic((4, 96, 96), 4)
+    obs = torch.randint(0, 256, (6, 4, 96, 96), dtype=torch.uint8)
+    assert torch.equal(model.act(obs, greedy=True), model(obs)[0].argmax(-1))
+    torch.manual_seed(3)
+    sampled = model.act(obs)
+    torch.manual_seed(3)
+    assert torch.equal(sampled, torch.distributions.Categorical(logits=model(obs)[0]).sample())
 
 
 def test_flat_views_follow_backward_and_optimizer_step():

@@ -34,7 +34,7 @@ def driven_observations(driver: Path, steps: int, seeds: list[int]) -> torch.Ten
         for _ in range(steps):
             frames.append(obs)
             with torch.no_grad():
-                action = model.get_action_and_value(torch.from_numpy(obs[None]))[0][0]
+                action = model.act(torch.from_numpy(obs[None]))[0]
             obs, _, terminated, truncated, _ = env.step(action.numpy() if action.dim() else int(action))
             if terminated or truncated:
                 break

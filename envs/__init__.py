@@ -55,6 +55,30 @@ class UnitBoxActions(gym.ActionWrapper):
         return np.array([2.0 * u[0] - 1.0, u[1], u[2]])
 
 
+class Grayscale(GrayscaleObservation):
+    """gymnasium's GrayscaleObservation (keep_dim=False), bit for bit, three times as fast.
+
+    gymnasium multiplies every channel of every pixel by its float64 weight and sums along the colour axis.
+    Each product depends only on a uint8, so here the products come from three 256-entry tables and are added
+    in numpy's order (red, then green, then blue): the same float64 operations on the same values, without
+    a multiply per pixel or a reduction along a 3-long axis.
+    """
+
+    WEIGHTS = (0.2125, 0.7154, 0.0721)  # gymnasium's red, green and blue weights
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env, keep_dim=False)
+        red, green, blue = (np.arange(256, dtype=np.float64) * w for w in self.WEIGHTS)
+
+        def gray(obs: np.ndarray) -> np.ndarray:
+            total = np.take(red, obs[..., 0])
+            total += np.take(green, obs[..., 1])
+            total += np.take(blue, obs[..., 2])
+            return total.astype(np.uint8)
+
+        self.func = gray
+
+
 class EpisodeFrames(gym.Wrapper):
     """At an episode's end, info["episode"] = {"r": raw return, "l": frames, "t": seconds}.
 
@@ -103,7 +127,7 @@ def make_env(
         env = UnitBoxActions(env) if policy == "beta" else DiscreteActions(env, ACTION_SETS[action_set])
         if action_repeat > 1 and not fast:
             env = RepeatAction(env, action_repeat)
-        env = GrayscaleObservation(env, keep_dim=False)
+        env = Grayscale(env)
         env = FrameStackObservation(env, frame_stack)
         return env
 

@@ -58,7 +58,7 @@ def test_evaluation_env_is_stock_carracing_with_no_reward_wrappers():
         assert not isinstance(layer, gym.RewardWrapper), f"{type(layer).__name__} changes the reward"
         assert type(layer).__name__ in {
             "FrameStackObservation",
-            "GrayscaleObservation",
+            "Grayscale",
             "RepeatAction",
             "DiscreteActions",
             "EpisodeFrames",
@@ -94,3 +94,19 @@ def test_training_env_defaults_to_fast_with_repeat_inside():
     while layer is not env.unwrapped:
         assert not isinstance(layer, gym.wrappers.RepeatAction), "the repeat must not be applied twice"
         layer = layer.env
+
+
+def test_grayscale_is_gymnasiums_for_every_colour():
+    from gymnasium.wrappers import GrayscaleObservation
+
+    base = gym.make(envs.STOCK_ID)
+    ours, theirs = envs.Grayscale(base), GrayscaleObservation(base, keep_dim=False)
+    assert ours.observation_space == theirs.observation_space
+    green_blue = np.stack(np.meshgrid(np.arange(256), np.arange(256), indexing="ij"), -1).astype(np.uint8)
+    for red in range(256):  # all 2^24 colours, one red level at a time
+        image = np.concatenate([np.full((256, 256, 1), red, np.uint8), green_blue], -1)
+        assert np.array_equal(ours.observation(image), theirs.observation(image)), f"red {red}"
+    # and on an image whose channels are not contiguous, as CarRacing's transposed frames are
+    frame = np.random.default_rng(0).integers(0, 256, (3, 96, 96), dtype=np.uint8).transpose(2, 1, 0)
+    assert np.array_equal(ours.observation(frame), theirs.observation(frame))
+    base.close()

@@ -9,7 +9,9 @@ pixels with less work:
 - polygons are transformed in numpy in stock's order of operations (bit-identical), culled with stock's own
   test plus a bounding-box test against the window, and drawn in stock's order in one call to envs/gfx.c,
   which redoes pygame's SDL_gfx arithmetic (or by pygame itself, where gfx.c cannot be built);
-- the background fill, the flip and the font are done once per frame or once per env, not per polygon.
+- the background fill and the font are done once per frame or once per env, not per polygon;
+- the vertical flip and the downscale to 96x96 are one pass of envs/gfx.c, with pygame's smoothscale
+  arithmetic, which reads the canvas bottom up: only the rows under the dashboard are copied flipped.
 
 Whether that holds for the installed gymnasium and pygame is checked by tests/test_car_racing.py against the
 stock class and by tests/test_gfx.py against pygame; `VERIFIED_GYMNASIUM` and `VERIFIED_PYGAME` are the
@@ -44,6 +46,9 @@ for _verified, _found in _installed.items():
             stacklevel=2,
         )
 
+# Stock draws its dashboard (indicators and score) on the flipped frame, over the window's bottom 5/40.
+_BAND_TOP = stock.WINDOW_H - 5 * stock.WINDOW_H // 40
+_SENTINEL = (255, 0, 255)  # no indicator, bar or score pixel is magenta
 _RIGHT_ANGLE_TOLERANCE = 1e-5  # pygame's special case reaches ~1e-6 rad
 # Pixels an anti-aliased outline may reach beyond a polygon's bounding box, with room to spare.
 _EDGE_MARGIN = 3.0
@@ -148,6 +153,8 @@ class FastCarRacing(CarRacing):
         self._polys = _GRASS  # grass, then the road's tiles and kerbs: stock's drawing order
         self._font = None
         self._canvas = self._flipped = self._small = None
+        self._sentinel = 0
+        self._fused = gfx.native() is not None  # the flip and smoothscale in one pass of envs/gfx.c
         self._texts: dict[str, pygame.Surface] = {}
 
     def reset(self, *, seed=None, options=None):
@@ -212,17 +219,40 @@ class FastCarRacing(CarRacing):
             self._canvas = pygame.Surface((stock.WINDOW_W, stock.WINDOW_H))
             self._flipped = pygame.Surface((stock.WINDOW_W, stock.WINDOW_H))
             self._small = pygame.Surface((stock.STATE_W, stock.STATE_H))
+            self._sentinel = self._flipped.map_rgb(_SENTINEL)
+            self._mark_above_band()
         self.surf = self._canvas
         self._render_road(zoom, trans, angle)
         self.car.draw(self.surf, zoom, trans, angle, False)
+        if self._fused and gfx.copy_flipped(self._flipped, self._canvas, _BAND_TOP):
+            # Only the dashboard's rows of the flipped frame are written; the rest is read from the canvas.
+            self.surf = self._flipped
+            self._draw_dashboard()
+            if gfx.row_is(self._flipped, _BAND_TOP - 1, self._sentinel):
+                state = np.empty((stock.STATE_H, stock.STATE_W, 3), dtype=np.uint8)
+                if gfx.smooth_flipped(self._canvas, self._flipped, _BAND_TOP, state):
+                    return state
+                self._fused = False
+            # The dashboard reached above its rows (or the scaler could not run): the whole frame, as stock.
         self.surf = self._flip_copy()
+        self._draw_dashboard()
+        pygame.transform.smoothscale(self.surf, (stock.STATE_W, stock.STATE_H), self._small)
+        state = np.transpose(np.array(pygame.surfarray.pixels3d(self._small)), axes=(1, 0, 2))
+        self._mark_above_band()
+        return state
+
+    def _draw_dashboard(self) -> None:
+        """Stock's indicators and score, on the flipped frame."""
         self._render_indicators(stock.WINDOW_W, stock.WINDOW_H)
         text = self._score_text(f"{self.reward:04.0f}")
         text_rect = text.get_rect()
         text_rect.center = (60, stock.WINDOW_H - stock.WINDOW_H * 2.5 / 40.0)
         self.surf.blit(text, text_rect)
-        pygame.transform.smoothscale(self.surf, (stock.STATE_W, stock.STATE_H), self._small)
-        return np.transpose(np.array(pygame.surfarray.pixels3d(self._small)), axes=(1, 0, 2))
+
+    def _mark_above_band(self) -> None:
+        """Paint the row above the dashboard's with a colour the dashboard never draws: a dashboard drawn past
+        its rows (stock draws a speed bar as tall as the speed) leaves it changed."""
+        self._flipped.fill(_SENTINEL, (0, _BAND_TOP - 1, stock.WINDOW_W, 1))
 
     def _flip_copy(self) -> pygame.Surface:
         if gfx.copy_flipped(self._flipped, self._canvas):

@@ -298,7 +298,182 @@ int cull(const double *x, const double *y, int n_polygons, int n_vertices, doubl
     return count;
 }
 
-/* pygame.transform.flip(src, False, True) into an existing surface of the same size and pitch. */
-void copy_flipped(uint8_t *dst, const uint8_t *src, int pitch, int height) {
-    for (int row = 0; row < height; row++) memcpy(dst + (long)row * pitch, src + (long)(height - 1 - row) * pitch, pitch);
+/* Rows first..height-1 of pygame.transform.flip(src, False, True), into an existing surface of the same size
+ * and pitch. */
+void copy_flipped(uint8_t *dst, const uint8_t *src, int pitch, int height, int first) {
+    for (int row = first; row < height; row++) memcpy(dst + (long)row * pitch, src + (long)(height - 1 - row) * pitch, pitch);
+}
+
+/* Whether every pixel of one row is `value`. */
+int row_is(const uint8_t *pixels, int pitch, int row, int width, uint32_t value) {
+    const uint32_t *p = (const uint32_t *)(pixels + (long)row * pitch);
+    for (int x = 0; x < width; x++)
+        if (p[x] != value) return 0;
+    return 1;
+}
+
+/*
+ * pygame.transform.smoothscale, shrinking in both axes, of the frame CarRacing returns: flip(canvas) with the
+ * dashboard drawn over its bottom rows. Row y of that frame is band's row y from band_top down and canvas's
+ * row height-1-y above, so the 3 MB flip is never written.
+ *
+ * The arithmetic is that of pygame-ce's SSE2 filters (its default on x86 and, through sse2neon, on ARM): an X
+ * pass over each row into a (dst_w x height) buffer, then a Y pass over that, in 16-bit lanes, one per
+ * channel. Both count in units of 0x4000 per source pixel; a boundary pixel is split as (4 * value * counter)
+ * >> 16, and a finished sum is scaled by the reciprocal the same way, then saturated to a byte as
+ * _mm_packus_epi16 does. Every row of the X pass runs the same schedule, so the boundaries are found once.
+ * With SSE2 the lanes run in its registers, two rows at a time as pygame does; without it (or with
+ * GFX_NO_SIMD, which the tests build) one lane at a time, with the same results.
+ *
+ * Writes (dst_h, dst_w, 3) bytes of the channels at byte offsets rgb[0..2] of each pixel, what surfarray's
+ * pixels3d reads. Returns 0, -1 where the sizes do not shrink both ways, -2 when out of memory.
+ */
+#if defined(__SSE2__) && !defined(GFX_NO_SIMD)
+#include <emmintrin.h>
+#define GFX_SIMD 1
+#else
+#define GFX_SIMD 0
+#endif
+
+typedef struct {
+    int dst_w;
+    const int *edge;                 /* the source pixel each destination pixel ends on */
+    const uint32_t *take, *keep;     /* how that pixel's weight splits between it and the next */
+    uint32_t recip;
+} schedule;
+
+static uint32_t pack_lane(uint32_t v) { return (v & 0x8000u) ? 0u : (v > 255u ? 255u : v); }
+
+#if GFX_SIMD
+static __m128i two_pixels(const uint32_t *a, const uint32_t *b, int k) {
+    __m128i both = _mm_unpacklo_epi32(_mm_cvtsi32_si128((int)a[k]), _mm_cvtsi32_si128((int)b[k]));
+    return _mm_unpacklo_epi8(both, _mm_setzero_si128());
+}
+
+static void shrink_x_rows(const schedule *s, const uint32_t *a, const uint32_t *b, uint32_t *da, uint32_t *db) {
+    __m128i zero = _mm_setzero_si128(), acc = zero, recip = _mm_set1_epi16((short)s->recip);
+    int k = 0;
+    for (int j = 0; j < s->dst_w; j++) {
+        for (; k < s->edge[j]; k++) acc = _mm_add_epi16(acc, two_pixels(a, b, k));
+        __m128i v = _mm_slli_epi16(two_pixels(a, b, k++), 2);
+        __m128i d = _mm_add_epi16(_mm_mulhi_epu16(v, _mm_set1_epi16((short)s->take[j])), acc);
+        acc = _mm_mulhi_epu16(v, _mm_set1_epi16((short)s->keep[j]));
+        d = _mm_packus_epi16(_mm_mulhi_epu16(d, recip), zero);
+        da[j] = (uint32_t)_mm_cvtsi128_si32(d);
+        db[j] = (uint32_t)_mm_cvtsi128_si32(_mm_srli_si128(d, 4));
+    }
+}
+#else
+static void shrink_x_row(const schedule *s, const uint32_t *src, uint32_t *dst) {
+    uint32_t even = 0, odd = 0; /* the lanes of bytes 0 and 2, and of 1 and 3, 16 bits each */
+    int k = 0;
+    for (int j = 0; j < s->dst_w; j++) {
+        for (; k < s->edge[j]; k++) {
+            even += src[k] & 0x00FF00FFu;
+            odd += (src[k] >> 8) & 0x00FF00FFu;
+        }
+        uint32_t p = src[k++], sums[4] = {even & 0xFFFFu, odd & 0xFFFFu, even >> 16, odd >> 16}, pixel = 0;
+        even = odd = 0;
+        for (int c = 0; c < 4; c++) {
+            uint32_t v = ((p >> (8 * c)) & 0xFFu) << 2;
+            uint32_t d = (((v * s->take[j]) >> 16) + sums[c]) & 0xFFFFu;
+            uint32_t carry = (v * s->keep[j]) >> 16;
+            pixel |= pack_lane((d * s->recip) >> 16) << (8 * c);
+            if (c & 1) odd |= carry << (8 * (c - 1));
+            else even |= carry << (8 * c);
+        }
+        dst[j] = pixel;
+    }
+}
+#endif
+
+/* One source row of the Y pass: add it to the accumulators, or finish a destination row into `line`. */
+static void shrink_y_row(const uint8_t *src, uint16_t *acc, uint8_t *line, int lanes, int counter, int finish,
+                         uint32_t recip) {
+    int i = 0;
+    uint32_t frac = (uint32_t)(0x4000 - counter);
+#if GFX_SIMD
+    __m128i zero = _mm_setzero_si128(), r = _mm_set1_epi16((short)recip);
+    __m128i c = _mm_set1_epi16((short)counter), f = _mm_set1_epi16((short)frac);
+    for (; i + 8 <= lanes; i += 8) {
+        __m128i v = _mm_unpacklo_epi8(_mm_loadl_epi64((const __m128i *)(src + i)), zero);
+        __m128i a = _mm_loadu_si128((const __m128i *)(acc + i));
+        if (!finish) {
+            _mm_storeu_si128((__m128i *)(acc + i), _mm_add_epi16(a, v));
+            continue;
+        }
+        v = _mm_slli_epi16(v, 2);
+        _mm_storeu_si128((__m128i *)(acc + i), _mm_mulhi_epu16(v, f));
+        __m128i d = _mm_mulhi_epu16(_mm_add_epi16(_mm_mulhi_epu16(v, c), a), r);
+        _mm_storel_epi64((__m128i *)(line + i), _mm_packus_epi16(d, zero));
+    }
+#endif
+    for (; i < lanes; i++) {
+        if (!finish) {
+            acc[i] = (uint16_t)(acc[i] + src[i]);
+            continue;
+        }
+        uint32_t v = (uint32_t)src[i] << 2;
+        uint32_t d = (((v * (uint32_t)counter) >> 16) + acc[i]) & 0xFFFFu;
+        acc[i] = (uint16_t)((v * frac) >> 16);
+        line[i] = (uint8_t)pack_lane((d * recip) >> 16);
+    }
+}
+
+int smooth_flipped(const uint8_t *canvas, const uint8_t *band, int pitch, int width, int height, int band_top,
+                   uint8_t *out, int dst_w, int dst_h, const int32_t *rgb) {
+    if (dst_w < 1 || dst_h < 1 || dst_w >= width || dst_h >= height) return -1;
+    int xspace = 0x4000 * width / dst_w, yspace = 0x4000 * height / dst_h;
+    int *edge = malloc(sizeof(int) * (size_t)dst_w);
+    uint32_t *take = malloc(sizeof(uint32_t) * 2 * (size_t)dst_w);
+    uint8_t *temp = malloc((size_t)dst_w * 4 * (size_t)height);
+    uint16_t *acc = calloc((size_t)dst_w * 4, sizeof(uint16_t));
+    uint8_t *line = malloc((size_t)dst_w * 4);
+    int status = 0;
+    if (!edge || !take || !temp || !acc || !line) { status = -2; goto done; }
+    schedule s = {dst_w, edge, take, take + dst_w, (uint16_t)(0x40000000 / xspace)};
+    int written = 0, counter = xspace;
+    for (int x = 0; x < width && written < dst_w; x++) {
+        if (counter > 0x4000) { counter -= 0x4000; continue; }
+        edge[written] = x;
+        take[written] = (uint32_t)counter;
+        take[dst_w + written] = (uint32_t)(0x4000 - counter);
+        written++;
+        counter = xspace - (0x4000 - counter);
+    }
+    if (written != dst_w) { status = -1; goto done; }
+#define FRAME_ROW(y) ((const uint32_t *)((y) >= band_top ? band + (long)(y) * pitch : canvas + (long)(height - 1 - (y)) * pitch))
+#define TEMP_ROW(y) ((uint32_t *)(temp + (long)(y) * dst_w * 4))
+#if GFX_SIMD
+    for (int y = 0; y < height; y += 2) {
+        int y2 = y + 1 < height ? y + 1 : y;
+        shrink_x_rows(&s, FRAME_ROW(y), FRAME_ROW(y2), TEMP_ROW(y), TEMP_ROW(y2));
+    }
+#else
+    for (int y = 0; y < height; y++) shrink_x_row(&s, FRAME_ROW(y), TEMP_ROW(y));
+#endif
+    int row = 0;
+    uint32_t yrecip = (uint16_t)(0x40000000 / yspace);
+    counter = yspace;
+    for (int y = 0; y < height && row < dst_h; y++) {
+        int finish = counter <= 0x4000;
+        shrink_y_row(temp + (long)y * dst_w * 4, acc, line, dst_w * 4, counter, finish, yrecip);
+        if (!finish) {
+            counter -= 0x4000;
+            continue;
+        }
+        uint8_t *o = out + (long)row * dst_w * 3;
+        for (int j = 0; j < dst_w; j++)
+            for (int c = 0; c < 3; c++) o[3 * j + c] = line[4 * j + rgb[c]];
+        row++;
+        counter = yspace - (0x4000 - counter);
+    }
+    if (row != dst_h) status = -1;
+done:
+    free(edge);
+    free(take);
+    free(temp);
+    free(acc);
+    free(line);
+    return status;
 }

@@ -30,8 +30,11 @@ def _declare(lib) -> None:
     p, i = ctypes.c_void_p, ctypes.c_int
     lib.draw_polygons.argtypes = [p, i, i, i, p, p, p, p, i, i, p, i, ctypes.c_uint32]
     lib.cull.argtypes = [p, p, i, i, ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double, p]
-    lib.copy_flipped.argtypes = [p, p, i, i]
+    lib.copy_flipped.argtypes = [p, p, i, i, i]
     lib.copy_flipped.restype = None
+    lib.row_is.argtypes = [p, i, i, i, ctypes.c_uint32]
+    lib.smooth_flipped.argtypes = [p, p, i, i, i, i, p, i, i, p]
+    lib.row_is.restype = lib.smooth_flipped.restype = i
     lib.draw_polygons.restype = lib.cull.restype = i
 
 
@@ -133,12 +136,54 @@ def cull(x: np.ndarray, y: np.ndarray, pad: float, width: float, height: float, 
     return shown[:count]
 
 
-def copy_flipped(dst: pygame.Surface, src: pygame.Surface) -> bool:
-    """dst becomes `pygame.transform.flip(src, False, True)`; False (nothing done) where this cannot run."""
+def _pair(dst: pygame.Surface, src: pygame.Surface):
+    """The library, where it can read and write these two surfaces as one layout of rows; else None."""
     lib = native()
     if lib is None or src.mustlock() or dst.mustlock() or dst.get_size() != src.get_size():
-        return False
+        return None
     if dst.get_pitch() != src.get_pitch() or dst.get_bitsize() != src.get_bitsize():
+        return None
+    return lib
+
+
+def copy_flipped(dst: pygame.Surface, src: pygame.Surface, first_row: int = 0) -> bool:
+    """dst's rows from first_row down become those of `pygame.transform.flip(src, False, True)`; False (nothing
+    done) where this cannot run."""
+    lib = _pair(dst, src)
+    if lib is None:
         return False
-    lib.copy_flipped(dst._pixels_address, src._pixels_address, src.get_pitch(), src.get_height())
+    lib.copy_flipped(dst._pixels_address, src._pixels_address, src.get_pitch(), src.get_height(), first_row)
     return True
+
+
+def row_is(surface: pygame.Surface, row: int, pixel: int) -> bool:
+    """Whether every pixel of `row` holds the mapped value `pixel` (a 32-bit surface, with the library)."""
+    return bool(native().row_is(surface._pixels_address, surface.get_pitch(), row, surface.get_width(), pixel))
+
+
+def smooth_flipped(canvas: pygame.Surface, band: pygame.Surface, band_top: int, out: np.ndarray) -> bool:
+    """out, (h, w, 3) uint8, becomes `pygame.transform.smoothscale(frame, (w, h))` as pixels3d reads it,
+    transposed to rows first, where frame's rows from band_top down are band's and its rows above are those of
+    `pygame.transform.flip(canvas, False, True)`. False (out untouched) where this cannot run."""
+    lib = _pair(band, canvas)
+    if lib is None or not supports(canvas) or canvas.get_losses()[:3] != (0, 0, 0):
+        return False
+    if out.dtype != np.uint8 or out.ndim != 3 or out.shape[2] != 3 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous (h, w, 3) uint8 array, got {out.dtype} {out.shape}")
+    rgb = (np.array(canvas.get_shifts()[:3], dtype=np.int32) // 8).astype(np.int32)
+    width, height = canvas.get_size()
+    status = lib.smooth_flipped(
+        canvas._pixels_address,
+        band._pixels_address,
+        canvas.get_pitch(),
+        width,
+        height,
+        band_top,
+        out.ctypes.data,
+        out.shape[1],
+        out.shape[0],
+        rgb.ctypes.data,
+    )
+    if status == -2:
+        raise MemoryError("smooth_flipped: out of memory")
+    return status == 0

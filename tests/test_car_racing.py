@@ -100,6 +100,32 @@ def test_render_modes_match_stock():
     human.close()
 
 
+def test_a_dashboard_drawn_past_its_rows_gives_stocks_frame_too(monkeypatch):
+    """The frame is flipped and downscaled in one pass that reads the dashboard's rows from the flipped frame
+    and the rest from the canvas. A bar that grows past those rows (a wheel spinning at 2,000 rad/s) is
+    seen, and that frame is drawn the whole way, as stock draws it; the next frame is back on the one pass."""
+    from envs import gfx
+
+    if gfx.native() is None:
+        pytest.skip("no compiled library: pygame flips and scales")
+    passes = []
+    one_pass = gfx.smooth_flipped
+    monkeypatch.setattr(gfx, "smooth_flipped", lambda *a: passes.append(1) or one_pass(*a))
+    stock, fast = CarRacing(), FastCarRacing()
+    stock.reset(seed=4)
+    fast.reset(seed=4)
+    assert_same_run(stock, fast, 1, [np.array([0.0, 1.0, 0.0], dtype=np.float32)] * 60)
+    normal = fast.car.wheels[0].omega
+    passes_per_frame = []
+    for omega in (2000.0, normal):
+        for env in (stock, fast):
+            env.car.wheels[0].omega = omega
+        passes.clear()
+        assert np.array_equal(fast._render("state_pixels"), CarRacing._render(stock, "state_pixels"))
+        passes_per_frame.append(len(passes))
+    assert passes_per_frame == [0, 1]
+
+
 def test_registered_and_wrappable():
     env = gym.make(envs.FAST_ID, action_repeat=4, max_episode_steps=10)  # TimeLimit counts agent steps
     env.reset(seed=0)

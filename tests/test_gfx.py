@@ -5,7 +5,8 @@ aapolygon + filled_polygon, polygon by polygon, on another that starts the same,
 The cases aim at the branches of SDL_gfx's arithmetic: clipping on each side (its float slope can swap the
 endpoints), horizontal, vertical and 45-degree edges, slivers, polygons larger than the window, negative
 fractional coordinates (truncated toward zero), anti-aliased edges blended over random backgrounds, and the
-background fill that skips what the polygons cover.
+background fill that skips what the polygons cover. The flipped downscale is checked against pygame's own
+flip, blit and smoothscale, with and without SIMD.
 """
 
 from __future__ import annotations
@@ -124,3 +125,49 @@ def test_colors_map_like_sdl():
     surface = pygame.Surface((4, 4))
     rgb = np.array([[1, 2, 3], [255, 0, 128], [0, 0, 0]])
     assert gfx.map_colors(surface, rgb).tolist() == [surface.map_rgb(tuple(c)) for c in rgb.tolist()]
+
+
+def flipped_smoothscale(canvas, band, top, size):
+    """What FastCarRacing's one pass replaces: flip the canvas, lay the band's rows from top down over it,
+    smoothscale, and read the pixels rows first."""
+    w, h = canvas.get_size()
+    frame = pygame.transform.flip(canvas, False, True)
+    frame.blit(band.subsurface((0, top, w, h - top)), (0, top))
+    return np.transpose(np.array(pygame.surfarray.pixels3d(pygame.transform.smoothscale(frame, size))), (1, 0, 2))
+
+
+@pytest.mark.parametrize("simd", [True, False])
+def test_flipped_smoothscale_is_pygames(native, simd, monkeypatch):
+    if not simd:  # the lane-at-a-time path, for machines without SSE2
+        from a3c import native as native_build
+
+        scalar = native_build.load(gfx.SOURCE, [*gfx._FLAGS, "-DGFX_NO_SIMD"])
+        gfx._declare(scalar)
+        monkeypatch.setattr(gfx, "native", lambda: scalar)
+    rng = np.random.default_rng(5)
+    # CarRacing's 1000x800 to 96x96, other ratios, an odd height (the SIMD pass takes rows in pairs), and
+    # sizes one pixel short of a copy
+    for w, h, dw, dh in [(1000, 800, 96, 96), (1000, 800, 64, 48), (333, 211, 17, 50), (97, 51, 96, 50)]:
+        for pattern in ("noise", "black and white", "flat"):
+            canvas, band = pygame.Surface((w, h)), pygame.Surface((w, h))
+            for surface in (canvas, band):
+                if pattern == "noise":
+                    pixels = rng.integers(0, 256, (w, h, 3), dtype=np.uint8)
+                elif pattern == "black and white":
+                    pixels = rng.choice(np.array([0, 255], np.uint8), (w, h, 3))
+                else:
+                    pixels = np.full((w, h, 3), 255, np.uint8)
+                pygame.surfarray.pixels3d(surface)[:] = pixels
+            top = int(rng.integers(0, h))
+            out = np.empty((dh, dw, 3), np.uint8)
+            assert gfx.smooth_flipped(canvas, band, top, out)
+            np.testing.assert_array_equal(out, flipped_smoothscale(canvas, band, top, (dw, dh)), f"{w}x{h} {pattern}")
+
+
+def test_flipped_smoothscale_declines_what_is_not_a_shrink(native):
+    canvas = band = pygame.Surface((50, 40))
+    out = np.full((40, 60, 3), 7, np.uint8)
+    assert not gfx.smooth_flipped(canvas, band, 0, out)
+    assert (out == 7).all()
+    with pytest.raises(ValueError, match="C-contiguous"):
+        gfx.smooth_flipped(canvas, band, 0, np.empty((3, 20, 10), np.uint8).transpose(1, 2, 0))

@@ -77,7 +77,9 @@ def main() -> int:
             near = (f >= f[rise] - WINDOW) & (f <= f[i])
             drop = fall(s, f[rise], f[i])
             rows.append((run.name, f[i], e[rise], e[i], spike_ratio(s, f[rise] + 1), s["grad"][near].max(), drop))
-    print(f"{'run':<24} {'frame':>11} {'entropy':>13} {'value-loss spike':>17} {'max grad norm':>14} {'return fall':>12}")
+    print(
+        f"{'run':<24} {'frame':>11} {'entropy':>13} {'value-loss spike':>17} {'max grad norm':>14} {'return fall':>12}"
+    )
     for name, frame, e0, e1, ratio, grad, drop in rows:
         print(f"{name:<24} {frame:>11,.0f} {e0:>6.2f} → {e1:<4.2f} {ratio:>16.1f}x {grad:>14.1f} {drop:>12.0f}")
     base = np.array(ratios_all)

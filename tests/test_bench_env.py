@@ -1,0 +1,38 @@
+"""envs.bench's driving workload: a policy's recorded actions replayed into stock and fast CarRacing."""
+
+import numpy as np
+import torch
+
+from a3c import checkpoint
+from a3c.config import Config
+from a3c.model import ActorCritic
+from envs import bench
+
+
+def test_a_recorded_drive_replays_the_same_in_stock_and_fast(tmp_path):
+    torch.manual_seed(0)
+    cfg = Config(action_repeat=4)
+    model = ActorCritic((4, 96, 96), 4)
+    path = tmp_path / "model.pt"
+    state = {"model": model.state_dict(), "optimizer": {}, "frames": 0, "updates": 0, "config": cfg.to_dict()}
+    state.update(obs_shape=[4, 96, 96], n_actions=4)
+    checkpoint.save(path, state)
+    k, episodes = bench.driven(path, 120)
+    assert k == 4 and sum(len(played) for _, played in episodes) == 120
+    seed, played = episodes[0]
+    assert played.shape[1] == 3 and played.dtype == np.float32
+    # each agent action is held for its 4 frames, and is one of the discrete set's (steer, gas, brake)
+    assert all((played[t : t + 4] == played[t]).all() for t in range(0, len(played), 4))
+    # the greedy policy's recorded episode is replayed step for step; both envs earn the same reward
+    (_, stock), (_, fast) = (
+        bench.replay(bench.make(kind, 4), 4, episodes, kind == "fast") for kind in ("stock", "fast")
+    )
+    assert stock == fast and stock != 0.0
+
+
+def test_driver_must_be_a_checkpoint(capsys, tmp_path):
+    import pytest
+
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--driver", str(tmp_path / "missing.pt")])
+    assert e.value.code == 2 and "--driver" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 import numpy as np
 import torch
 
+import envs
 from a3c import checkpoint
 from a3c.config import Config
 from a3c.model import ActorCritic
@@ -19,10 +20,12 @@ def test_a_recorded_drive_replays_the_same_in_stock_and_fast(tmp_path):
     checkpoint.save(path, state)
     k, episodes = bench.driven(path, 120)
     assert k == 4 and sum(len(played) for _, played in episodes) == 120
-    seed, played = episodes[0]
+    played = episodes[0][1]
     assert played.shape[1] == 3 and played.dtype == np.float32
     # each agent action is held for its 4 frames, and is one of the discrete set's (steer, gas, brake)
     assert all((played[t : t + 4] == played[t]).all() for t in range(0, len(played), 4))
+    allowed = {tuple(np.float32(v) for v in a) for a in envs.ACTION_SETS["default"]}
+    assert {tuple(a) for a in played} <= allowed
     # the greedy policy's recorded episode is replayed step for step; both envs earn the same reward
     (_, stock), (_, fast) = (
         bench.replay(bench.make(kind, 4), 4, episodes, kind == "fast") for kind in ("stock", "fast")

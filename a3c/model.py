@@ -120,7 +120,9 @@ class ActorCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 frames in [0, 255] -> (policy logits, state value)."""
-        x = obs.float() / 255.0
+        # oneDNN's convolutions, and above all their backward, run faster on channels-last input on CPU; the
+        # results are the same up to float rounding (tests/test_model.py)
+        x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
         h = self.dense(self.torso(x))
         h_value = h if self.critic_features is None else self.critic_features(x)
         return self.actor(h), self.critic(h_value).squeeze(-1)

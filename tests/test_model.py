@@ -57,6 +57,28 @@ def test_act_is_the_greedy_action_or_a_sample():
     assert torch.equal(sampled, torch.distributions.Categorical(logits=model(obs)[0]).sample())
 
 
+def test_channels_last_input_gives_the_same_bits():
+    # forward() lays the frames out channels-last for speed: the outputs and gradients must not change beyond
+    # float rounding (on the 2-core machine they are the same bits)
+    torch.manual_seed(0)
+    model = ActorCritic((4, 96, 96), 4)
+    obs = torch.randint(0, 256, (21, 4, 96, 96), dtype=torch.uint8)
+
+    def outputs_and_gradient(layout):
+        model.zero_grad()
+        x = layout(obs.float() / 255.0)
+        h = model.dense(model.torso(x))
+        logits, value = model.actor(h), model.critic(h).squeeze(-1)
+        (torch.log_softmax(logits, -1)[:, 0].sum() + (value**2).sum()).backward()
+        return logits.detach(), value.detach(), torch.cat([p.grad.flatten() for p in model.parameters()])
+
+    plain = outputs_and_gradient(lambda x: x)
+    channels_last = outputs_and_gradient(lambda x: x.contiguous(memory_format=torch.channels_last))
+    for a, b in zip(plain, channels_last):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(model(obs)[0], plain[0])
+
+
 def test_flat_views_follow_backward_and_optimizer_step():
     torch.manual_seed(0)
     model = ActorCritic((4, 96, 96), 4)

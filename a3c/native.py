@@ -64,6 +64,23 @@ def load(source: Path, flags: list[str]) -> ctypes.CDLL:
     return ctypes.CDLL(str(path))
 
 
+def keep_freed_memory() -> bool:
+    """Ask glibc to keep freed memory mapped in the process rather than hand it back to the kernel.
+
+    A rollout's frames become a float tensor of a few MB, and the backward's buffers are as large. glibc maps
+    blocks that size afresh and unmaps them on free, or trims them off the top of its heap, so every rollout
+    faults each of their pages in again, zeroed by the kernel. With its mmap threshold at the maximum and
+    trimming off, the same pages serve every rollout. False (nothing changed) where the C library has no
+    mallopt or refuses it, as outside glibc.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
+    return bool(mallopt(m_mmap_threshold, 32 << 20)) and bool(mallopt(m_trim_threshold, 1 << 30))
+
+
 class Library:
     """A C source loaded once, on first use, unless its off-switch is 0 in the environment; where it cannot be
     built, a warning that starts with `fallback` (what runs instead) and then None for good.

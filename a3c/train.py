@@ -103,7 +103,10 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     if world.rank != 0:
+        from a3c.native import keep_freed_memory
         from a3c.worker import run_worker
+
+        keep_freed_memory()
 
         return run_worker(cfg, world, stop, start_frame)
 

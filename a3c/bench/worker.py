@@ -19,9 +19,11 @@ def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0) -> dic
     import torch
 
     from a3c.config import Config
+    from a3c.native import keep_freed_memory
     from a3c.worker import Rollout
 
     torch.set_num_threads(1)
+    keep_freed_memory()  # as a3c.train's workers do
     worker = Rollout(Config(action_repeat=action_repeat, anchor_coef=anchor_coef), rank=1)
     env_step, frames, collect_time, grad_time = worker.env.step, 0, 0.0, 0.0
     env_time, rollouts = 0.0, 0

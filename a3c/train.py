@@ -101,12 +101,12 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    torch.set_num_threads(1)
-    if world.rank != 0:
-        from a3c.native import keep_freed_memory
-        from a3c.worker import run_worker
+    from a3c.native import keep_freed_memory
 
-        keep_freed_memory()
+    torch.set_num_threads(1)
+    keep_freed_memory()
+    if world.rank != 0:
+        from a3c.worker import run_worker
 
         return run_worker(cfg, world, stop, start_frame)
 

@@ -196,65 +196,94 @@ static void row_range(const canvas *c, const int16_t *vy, int n, int *first, int
     *maxy = hi;
 }
 
-static void filled_polygon(const canvas *c, const int16_t *vx, const int16_t *vy, int n, uint32_t color) {
-    int first, last, maxy, span[16];
-    row_range(c, vy, n, &first, &last, &maxy);
-    for (int y = first; y <= last; y++) {
-        int spans = row_spans(c, vx, vy, n, maxy, y, span);
-        uint32_t *p = c->pixels + y * c->pitch;
-        for (int s = 0; s < spans; s++)
-            for (int x = span[2 * s]; x <= span[2 * s + 1]; x++) p[x] = color;
+/* Every polygon's fill spans, row by row, found once per frame: the background fill and the polygon fills
+ * both read them. Polygon p covers rows first[p] .. first[p] + rows[p] - 1; its row r is entry at[p] + r, with
+ * count[entry] spans at span + 2 * MAX_SPANS * entry. n_vertices <= 8 gives at most 4 spans a row. */
+enum { MAX_SPANS = 4 };
+typedef struct {
+    int *first, *rows, *at, *count, *span, total;
+} span_table;
+
+static void free_spans(span_table *t) {
+    free(t->first);
+    free(t->count);
+    free(t->span);
+}
+
+static int find_spans(const canvas *c, const int16_t *vx, const int16_t *vy, int n_polygons, int n, span_table *t) {
+    t->first = malloc(sizeof(int) * 3 * (size_t)(n_polygons + 1));
+    t->count = t->span = NULL;
+    if (!t->first) return -1;
+    t->rows = t->first + n_polygons + 1;
+    t->at = t->rows + n_polygons + 1;
+    int total = 0, maxy[1], last, scratch[16];
+    for (int p = 0; p < n_polygons; p++) {
+        row_range(c, vy + p * n, n, &t->first[p], &last, maxy);
+        t->rows[p] = last >= t->first[p] ? last - t->first[p] + 1 : 0;
+        t->at[p] = total;
+        total += t->rows[p];
+    }
+    t->total = total;
+    t->count = malloc(sizeof(int) * (size_t)(total + 1));
+    t->span = malloc(sizeof(int) * 2 * MAX_SPANS * (size_t)(total + 1));
+    if (!t->count || !t->span) return -1;
+    for (int p = 0; p < n_polygons; p++) {
+        const int16_t *px = vx + p * n, *py = vy + p * n;
+        row_range(c, py, n, &t->first[p], &last, maxy);
+        for (int r = 0; r < t->rows[p]; r++) {
+            int e = t->at[p] + r, k = row_spans(c, px, py, n, maxy[0], t->first[p] + r, scratch);
+            t->count[e] = k;
+            memcpy(t->span + 2 * MAX_SPANS * e, scratch, sizeof(int) * 2 * (size_t)k);
+        }
+    }
+    return 0;
+}
+
+static void filled_polygon(const canvas *c, const span_table *t, int p, uint32_t color) {
+    for (int r = 0; r < t->rows[p]; r++) {
+        int e = t->at[p] + r;
+        const int *span = t->span + 2 * MAX_SPANS * e;
+        uint32_t *row = c->pixels + (t->first[p] + r) * c->pitch;
+        for (int s = 0; s < t->count[e]; s++)
+            for (int x = span[2 * s]; x <= span[2 * s + 1]; x++) row[x] = color;
     }
 }
 
 /* surface.fill(background) before the batch, skipping every pixel a fill of the batch will overwrite: nothing
  * reads such a pixel in between except an anti-aliased edge whose result that fill overwrites too. The road
  * and grass cover most of the window, so this writes a fraction of its 3 MB. */
-static int fill_background(const canvas *c, const int16_t *vx, const int16_t *vy, int n_polygons, int n, uint32_t bg) {
-    int *counts = calloc((size_t)c->height + 1, sizeof(int)), total = 0, span[16];
-    if (!counts) return -1;
-    for (int pass = 0; pass < 2; pass++) {
-        int *spans = NULL, *fill = NULL;
-        if (pass == 1) {
-            for (int y = 0; y < c->height; y++) total += counts[y];
-            spans = malloc(sizeof(int) * 2 * (size_t)(total + 1));
-            fill = calloc((size_t)c->height + 1, sizeof(int));
-            if (!spans || !fill) { free(spans); free(fill); free(counts); return -1; }
-            for (int y = 1; y <= c->height; y++) counts[y] += counts[y - 1]; /* counts[y]: end of row y */
-        }
-        for (int p = 0; p < n_polygons; p++) {
-            const int16_t *px = vx + p * n, *py = vy + p * n;
-            int first, last, maxy;
-            row_range(c, py, n, &first, &last, &maxy);
-            for (int y = first; y <= last; y++) {
-                int k = row_spans(c, px, py, n, maxy, y, span);
-                if (pass == 0) { counts[y] += k; continue; }
-                int base = (y ? counts[y - 1] : 0) + fill[y];
-                for (int s = 0; s < k; s++) { spans[2 * (base + s)] = span[2 * s]; spans[2 * (base + s) + 1] = span[2 * s + 1]; }
-                fill[y] += k;
-            }
-        }
-        if (pass == 1) {
-            for (int y = 0; y < c->height; y++) {
-                int *row = spans + 2 * (y ? counts[y - 1] : 0), k = fill[y];
-                for (int i = 1; i < k; i++) { /* by left end */
-                    int l = row[2 * i], r = row[2 * i + 1], j = i - 1;
-                    while (j >= 0 && row[2 * j] > l) { row[2 * j + 2] = row[2 * j]; row[2 * j + 3] = row[2 * j + 1]; j--; }
-                    row[2 * j + 2] = l; row[2 * j + 3] = r;
-                }
-                uint32_t *pix = c->pixels + y * c->pitch;
-                int x = 0; /* first pixel not yet settled */
-                for (int i = 0; i < k; i++) {
-                    for (; x < row[2 * i]; x++) pix[x] = bg;
-                    if (row[2 * i + 1] + 1 > x) x = row[2 * i + 1] + 1;
-                }
-                for (; x < c->width; x++) pix[x] = bg;
-            }
-            free(spans);
-            free(fill);
+static int fill_background(const canvas *c, const span_table *t, int n_polygons, uint32_t bg) {
+    int *end = calloc((size_t)c->height + 1, sizeof(int)), *fill = calloc((size_t)c->height + 1, sizeof(int));
+    int *spans = malloc(sizeof(int) * 2 * MAX_SPANS * (size_t)(t->total + 1));
+    if (!end || !fill || !spans) { free(end); free(fill); free(spans); return -1; }
+    for (int p = 0; p < n_polygons; p++)
+        for (int r = 0; r < t->rows[p]; r++) end[t->first[p] + r] += t->count[t->at[p] + r];
+    for (int y = 1; y <= c->height; y++) end[y] += end[y - 1]; /* end[y]: where row y's spans end */
+    for (int p = 0; p < n_polygons; p++) {
+        for (int r = 0; r < t->rows[p]; r++) {
+            int y = t->first[p] + r, e = t->at[p] + r, base = (y ? end[y - 1] : 0) + fill[y];
+            memcpy(spans + 2 * base, t->span + 2 * MAX_SPANS * e, sizeof(int) * 2 * (size_t)t->count[e]);
+            fill[y] += t->count[e];
         }
     }
-    free(counts);
+    for (int y = 0; y < c->height; y++) {
+        int *row = spans + 2 * (y ? end[y - 1] : 0), k = fill[y];
+        for (int i = 1; i < k; i++) { /* by left end */
+            int l = row[2 * i], r = row[2 * i + 1], j = i - 1;
+            while (j >= 0 && row[2 * j] > l) { row[2 * j + 2] = row[2 * j]; row[2 * j + 3] = row[2 * j + 1]; j--; }
+            row[2 * j + 2] = l; row[2 * j + 3] = r;
+        }
+        uint32_t *pix = c->pixels + y * c->pitch;
+        int x = 0; /* first pixel not yet settled */
+        for (int i = 0; i < k; i++) {
+            for (; x < row[2 * i]; x++) pix[x] = bg;
+            if (row[2 * i + 1] + 1 > x) x = row[2 * i + 1] + 1;
+        }
+        for (; x < c->width; x++) pix[x] = bg;
+    }
+    free(end);
+    free(fill);
+    free(spans);
     return 0;
 }
 
@@ -266,13 +295,16 @@ int draw_polygons(uint32_t *pixels, int pitch, int width, int height, const uint
                   int has_background, uint32_t background) {
     if (n_vertices < 3 || n_vertices > 8) return -1;
     canvas c = {pixels, pitch, width, height, {mask[0], mask[1], mask[2]}, {shift[0], shift[1], shift[2]}};
-    if (has_background && fill_background(&c, vx, vy, n_polygons, n_vertices, background) != 0) return -2;
-    for (int p = 0; p < n_polygons; p++) {
-        const int16_t *px = vx + p * n_vertices, *py = vy + p * n_vertices;
-        aa_polygon(&c, px, py, n_vertices, colors[p]);
-        filled_polygon(&c, px, py, n_vertices, colors[p]);
-    }
-    return 0;
+    span_table t;
+    int status = find_spans(&c, vx, vy, n_polygons, n_vertices, &t);
+    if (status == 0 && has_background) status = fill_background(&c, &t, n_polygons, background);
+    if (status == 0)
+        for (int p = 0; p < n_polygons; p++) {
+            aa_polygon(&c, vx + p * n_vertices, vy + p * n_vertices, n_vertices, colors[p]);
+            filled_polygon(&c, &t, p, colors[p]);
+        }
+    free_spans(&t);
+    return status == 0 ? 0 : -2;
 }
 
 /* FastCarRacing's _visible, for n_polygons polygons of n_vertices float64 screen coordinates: the indices of

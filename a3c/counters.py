@@ -6,6 +6,9 @@ a counter added here cannot be left out of one of them.
 
 from __future__ import annotations
 
+import time
+from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 
 
@@ -59,3 +62,29 @@ TAGS = {
     "delay_compensated": "policy/delay_compensated",
     "merged_gradients": "policy/merged_gradients",
 }
+
+
+class PhaseClock:
+    """Rank 0's CPU seconds in each named phase of its work. A phase entered inside another is charged to
+    itself alone: best.pt written while a gradient is accounted for counts as "best_checkpoint", not as
+    "account". Not checkpointed: summary.json reports each segment's."""
+
+    def __init__(self, clock=time.process_time):
+        self.clock = clock
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.stack: list[str] = []
+        self.since = 0.0
+
+    @contextmanager
+    def __call__(self, name: str):
+        now = self.clock()
+        if self.stack:
+            self.seconds[self.stack[-1]] += now - self.since
+        self.stack.append(name)
+        self.since = now
+        try:
+            yield
+        finally:
+            now = self.clock()
+            self.seconds[self.stack.pop()] += now - self.since
+            self.since = now

@@ -22,7 +22,7 @@ from mpi4py import MPI
 import envs
 from a3c import checkpoint, comm
 from a3c.config import Config
-from a3c.counters import TAGS, Counters
+from a3c.counters import TAGS, Counters, PhaseClock
 from a3c.guard import BEST, ROLL_BACK, Guard
 from a3c.model import build_model, flatten_parameters, num_parameters
 from a3c.modes import Modes
@@ -60,6 +60,7 @@ class Master(Modes):
         # this segment's gradients received and their lags, and rank 0's time applying them
         self.gradients = self.lag_sum = self.lag_max = 0
         self.busy = self.busy_cpu = 0.0
+        self.phases = PhaseClock()  # where rank 0's CPU goes, for summary.json
         self.update_clipped = 0  # elements bounded by --update-clip since the last log point
         self.segment_start = self.last_checkpoint = self.last_frame_time = time.monotonic()
         self.cpu_start = time.process_time()
@@ -87,29 +88,31 @@ class Master(Modes):
 
     def reply(self, i: int, command: int) -> None:
         """Send the current parameters to worker i, tagged with their version."""
-        self.links[i].reply(self.counters.updates, command, self.params, self.cfg.poll_interval, self.past_deadline)
+        with self.phases("reply"):
+            self.links[i].reply(self.counters.updates, command, self.params, self.cfg.poll_interval, self.past_deadline)
 
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         """Count a gradient's frames and episodes, and act on the guard's verdict on the moving average."""
-        c = self.counters
-        self.gradients, self.lag_sum, self.lag_max = self.gradients + 1, self.lag_sum + lag, max(self.lag_max, lag)
-        self.last_frame_time = time.monotonic()
-        c.frames += int(msg.ints[comm.G_FRAMES])
-        if self.first_gradient is None:
-            self.first_gradient = (self.last_frame_time, c.frames)
-        c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
-        self.monitor.record_update(msg.header[comm.G_STATS], lag)
-        for ret, length in msg.episodes():
-            c.episodes += 1
-            self.monitor.record_episode(ret, length, c.frames)
-        if not self.monitor.returns:
-            return
-        mean = self.monitor.mean_return()
-        verdict = self.guard.judge(mean, len(self.monitor.returns))
-        if verdict == BEST:
-            self.guard.saved_best(self.save("best.pt"))
-        elif verdict == ROLL_BACK:
-            self.roll_back(mean)
+        with self.phases("account"):
+            c = self.counters
+            self.gradients, self.lag_sum, self.lag_max = self.gradients + 1, self.lag_sum + lag, max(self.lag_max, lag)
+            self.last_frame_time = time.monotonic()
+            c.frames += int(msg.ints[comm.G_FRAMES])
+            if self.first_gradient is None:
+                self.first_gradient = (self.last_frame_time, c.frames)
+            c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
+            self.monitor.record_update(msg.header[comm.G_STATS], lag)
+            for ret, length in msg.episodes():
+                c.episodes += 1
+                self.monitor.record_episode(ret, length, c.frames)
+            if not self.monitor.returns:
+                return
+            mean = self.monitor.mean_return()
+            verdict = self.guard.judge(mean, len(self.monitor.returns))
+            if verdict == BEST:
+                self.guard.saved_best(self.save("best.pt"))
+            elif verdict == ROLL_BACK:
+                self.roll_back(mean)
 
     def roll_back(self, mean: float) -> None:
         path = self.ckpt_dir / "best.pt"
@@ -137,7 +140,8 @@ class Master(Modes):
     def admit(self, i: int, status: MPI.Status) -> bool:
         """Check worker i's message; False (and the worker told to stop) if the run is ending."""
         link = self.links[i]
-        link.check(status)
+        with self.phases("check"):
+            link.check(status)
         if link.failed():
             self.fail(f"rank {link.rank}'s env failed {int(link.inbox.ints[comm.G_ENV_RESTARTS])} times in a row")
         if self.stopping or self.counters.frames >= self.cfg.total_frames:
@@ -167,7 +171,8 @@ class Master(Modes):
     def save(self, name: str) -> bool:
         """Write a checkpoint; a failure (a full disk) keeps the previous file, is reported, and is retried."""
         try:
-            checkpoint.save(self.ckpt_dir / name, self.state())
+            with self.phases(f"checkpoint {name}"):
+                checkpoint.save(self.ckpt_dir / name, self.state())
             return True
         except OSError as e:
             self.counters.checkpoint_failures += 1
@@ -206,20 +211,21 @@ class Master(Modes):
             saved = self.save("last.pt")
             self.last_checkpoint = now
         if final or self.monitor.due(now):
-            cpu, wall = time.process_time(), time.monotonic()
-            cpu0, wall0, busy0, updates0 = self.marks
-            clipped, self.optimizer.clipped = self.optimizer.clipped, 0
-            extra = {tag: getattr(c, name) for name, tag in TAGS.items()}
-            extra.update({
-                "perf/master_cpu": (cpu - cpu0) / max(wall - wall0, 1e-9),
-                "perf/master_busy": (self.busy - busy0) / max(wall - wall0, 1e-9),
-                "health/rollbacks": self.guard.rollbacks,
-                # elements whose step --update-clip bounded, per update, as a fraction of the network
-                "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.flat.numel(),
-            })  # fmt: skip
-            self.marks = (cpu, wall, self.busy, c.updates)
-            lr = learning_rate(cfg, c.frames)
-            self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
+            with self.phases("log"):
+                cpu, wall = time.process_time(), time.monotonic()
+                cpu0, wall0, busy0, updates0 = self.marks
+                clipped, self.optimizer.clipped = self.optimizer.clipped, 0
+                extra = {tag: getattr(c, name) for name, tag in TAGS.items()}
+                extra.update({
+                    "perf/master_cpu": (cpu - cpu0) / max(wall - wall0, 1e-9),
+                    "perf/master_busy": (self.busy - busy0) / max(wall - wall0, 1e-9),
+                    "health/rollbacks": self.guard.rollbacks,
+                    # elements whose step --update-clip bounded, per update, as a fraction of the network
+                    "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.flat.numel(),
+                })  # fmt: skip
+                self.marks = (cpu, wall, self.busy, c.updates)
+                lr = learning_rate(cfg, c.frames)
+                self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
         return saved
 
     def run(self) -> dict:
@@ -256,7 +262,8 @@ class Master(Modes):
             i = comm.wait_any(receiving, poll, timeout=0.5, status=status, give_up=give_up)
             if i is not None:
                 t0, c0 = time.perf_counter(), time.process_time()
-                self.on_message(i, status, receiving)
+                with self.phases("handler"):
+                    self.on_message(i, status, receiving)
                 self.busy += time.perf_counter() - t0
                 self.busy_cpu += time.process_time() - c0
             self.periodic(time.monotonic())
@@ -266,6 +273,13 @@ class Master(Modes):
         saved = self.periodic(time.monotonic(), final=True)
         self.monitor.close()
         return self.summary(wall, start_digest, saved)
+
+    def phase_breakdown(self, gradients: int) -> dict[str, float]:
+        """Rank 0's CPU ms per gradient in each phase; "wait" is the rest of its CPU time, spent polling for
+        messages, so the parts add up to its whole CPU time over the segment."""
+        parts = dict(sorted(self.phases.seconds.items()))
+        parts["wait"] = time.process_time() - self.cpu_start - sum(parts.values())
+        return {name: 1000 * seconds / gradients for name, seconds in parts.items()}
 
     def summary(self, wall: float, start_digest: str, saved: bool) -> dict:
         c, gradients = self.counters, max(self.gradients, 1)
@@ -284,6 +298,7 @@ class Master(Modes):
             "gradients": self.gradients,
             "master_ms_per_gradient": 1000 * self.busy / gradients,
             "master_cpu_ms_per_gradient": 1000 * self.busy_cpu / gradients,
+            "master_cpu_ms_per_gradient_by_phase": self.phase_breakdown(gradients),
             "lag_mean": self.lag_sum / gradients,
             "lag_max": self.lag_max,
             "params_sha256": checkpoint.params_digest(self.params),

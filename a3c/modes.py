@@ -30,7 +30,9 @@ class Modes:
         """A non-finite gradient is counted and never applied."""
         # Workers clip to max_grad_norm, so the squared norm cannot overflow unless something is non-finite.
         grad = self.links[i].inbox.payload
-        if np.isfinite(np.dot(grad, grad)):
+        with self.phases("check"):
+            ok = bool(np.isfinite(np.dot(grad, grad)))
+        if ok:
             return True
         self.counters.rejected_gradients += 1
         return False
@@ -38,7 +40,8 @@ class Modes:
     def update(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
         self.flat.grad = grad  # a view of the receive buffer: no copy
         set_lr(self.optimizer, learning_rate(self.cfg, self.counters.frames) * lr_scale)
-        self.optimizer.step()
+        with self.phases("step"):
+            self.optimizer.step()
         self.counters.updates += 1
 
     def lag(self, i: int) -> int:

@@ -39,6 +39,9 @@ def test_train_then_evaluate(mpirun, tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["frames"] == state["frames"]
     assert 0 <= summary["master_cpu_share"] <= 1
+    phases = summary["master_cpu_ms_per_gradient_by_phase"]
+    assert {"check", "step", "account", "reply", "handler", "checkpoint last.pt", "wait"} <= set(phases)
+    assert min(phases.values()) >= 0 and phases["step"] > 0
 
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 0})
     events.Reload()

@@ -5,6 +5,7 @@ receive buffers; nothing is sent.
 """
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -119,4 +120,38 @@ def test_delay_compensation_corrects_a_stale_gradient_by_hand(tmp_path):
     m.apply(1, lag=0)  # fresh: applied as it came
     assert m.counters.delay_compensated == 1 and np.all(m.links[1].inbox.payload == 2.0)
     assert not np.array_equal(before, m.params)
+    m.monitor.close()
+
+
+def test_a_phase_inside_another_is_charged_to_itself_alone():
+    from a3c.counters import PhaseClock
+
+    now = [0.0]
+    clock = PhaseClock(clock=lambda: now[0])
+    with clock("account"):
+        now[0] += 2.0
+        with clock("checkpoint best.pt"):
+            now[0] += 5.0
+        now[0] += 1.0
+    with clock("step"):
+        now[0] += 0.5
+    now[0] += 9.0  # outside every phase: nobody's
+    with clock("account"):
+        now[0] += 0.25
+    assert dict(clock.seconds) == {"account": 3.25, "checkpoint best.pt": 5.0, "step": 0.5}
+
+
+def test_rank0s_cpu_per_gradient_is_broken_down_into_parts_that_add_up(tmp_path):
+    m = master(tmp_path)
+    for k in range(3):
+        gradient(m, 0, [0.1, -0.2])
+        m.links[0].inbox.write_header(m.counters.updates, 20, 80, 0.1, 0.2, 1.3, 5.0, episodes=[(10.0 * k, 1000)])
+        m.apply(0, lag=0)
+        m.account(m.links[0].inbox, lag=0)
+    m.save("last.pt")
+    parts = m.phase_breakdown(gradients=3)
+    assert {"check", "step", "account", "checkpoint last.pt", "wait"} <= set(parts)
+    assert all(v >= 0 for v in parts.values())
+    total = 1000 * (time.process_time() - m.cpu_start) / 3
+    assert sum(parts.values()) == pytest.approx(total, rel=0.05)
     m.monitor.close()

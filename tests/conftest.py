@@ -44,9 +44,12 @@ PROCESS_MODULES = {
 }
 
 
-# Tests that play the stock env side by side with the fast one for whole episodes: seconds to minutes each.
+# Tests that play the stock env side by side with the fast one for whole episodes, or time a benchmark's parts:
+# seconds to minutes each.
 SLOW_TESTS = {
     "test_car_racing": "*",
+    "test_bench_env": "*",
+    "test_bench_worker": "*",
     "test_envs": {
         "test_wrapped_env_sums_raw_rewards_of_the_stock_env",
         "test_episode_statistics_are_raw_frames_and_reward",

@@ -2,6 +2,7 @@
 
     python -m a3c.bench.worker --seconds 20 --action-repeat 1 2 4 8
     python -m a3c.bench.worker --action-repeat 4 --anchor-coef 0 1   # the cost of --anchor-coef
+    python -m a3c.bench.worker --action-repeat 4 --limits            # against the sum of its parts
 
 All settings run one after another in this process, so their ratios are comparable.
 """
@@ -58,11 +59,69 @@ def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0) -> dic
     }
 
 
+def parts(action_repeat: int, seconds: float) -> dict:
+    """What one agent step of a worker is made of, each part timed alone in this process, in CPU seconds:
+    `physics`, a frame simulated and not drawn; `draw`, a drawn frame over and above its physics; `act`, the
+    network's forward on one observation and the sampled action; `learn`, the gradient of one rollout (forward
+    and backward over its n_steps + 1 observations, the returns, the loss), per agent step. `limit` is the
+    frames/s per core of a worker that spent nothing else: action_repeat frames for action_repeat physics
+    frames, one drawing, one act and one agent step's share of learning."""
+    import numpy as np
+    import torch
+
+    from a3c.config import Config
+    from a3c.model import sample_action
+    from a3c.native import keep_freed_memory
+    from a3c.worker import Rollout
+    from envs.bench import actions
+    from envs.car_racing import FastCarRacing
+
+    torch.set_num_threads(1)
+    keep_freed_memory()
+    plan = actions(100_000)
+
+    def per_frame(env, budget: float) -> float:
+        env.reset(seed=0)
+        frames, start = 0, time.process_time()
+        while time.process_time() - start < budget:
+            *_, terminated, truncated, _ = env.step(plan[frames % len(plan)])
+            frames += 1
+            if terminated or truncated:
+                env.reset(seed=frames)
+        return (time.process_time() - start) / frames
+
+    undrawn = FastCarRacing(action_repeat=1)
+    blank = np.zeros((96, 96, 3), dtype=np.uint8)
+    undrawn._render = lambda mode: blank  # physics and reward only: no frame is drawn
+    physics = per_frame(undrawn, seconds / 4)
+    draw = per_frame(FastCarRacing(action_repeat=1), seconds / 4) - physics
+
+    cfg = Config(action_repeat=action_repeat)
+    worker = Rollout(cfg, rank=1)
+    obs = torch.from_numpy(np.ascontiguousarray(worker.obs[None]))
+    calls, start = 0, time.process_time()
+    while time.process_time() - start < seconds / 4:
+        with torch.no_grad():
+            sample_action(worker.model(obs)[0])
+        calls += 1
+    act = (time.process_time() - start) / calls
+    rollouts = [worker.collect() for _ in range(5)]
+    steps, start = 0, time.process_time()
+    while time.process_time() - start < seconds / 4:
+        o, a, r, terminated, *_ = rollouts[steps % len(rollouts)]
+        worker.gradient(o, a, r, terminated)
+        steps += len(a)
+    learn = (time.process_time() - start) / steps
+    step = action_repeat * physics + draw + act + learn
+    return {"physics": physics, "draw": draw, "act": act, "learn": learn, "limit": action_repeat / step}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="a3c.bench.worker", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=20.0, help="seconds per setting")
     p.add_argument("--action-repeat", type=int, nargs="+", default=[1, 2, 4, 8])
     p.add_argument("--anchor-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
+    p.add_argument("--limits", action="store_true", help="also time each part of a step alone, and their sum")
     args = p.parse_args(argv)
     print(f"{'repeat':>6} {'anchor':>6} {'frames/s':>9} {'env':>6} {'act':>6} {'grad':>6}")
     for k in args.action_repeat:
@@ -71,6 +130,15 @@ def main(argv=None) -> int:
             print(
                 f"{k:>6} {coef:>6g} {r['frames_per_s']:9.1f} {100 * r['env_share']:5.1f}% "
                 f"{100 * r['forward_share']:5.1f}% {100 * r['gradient_share']:5.1f}%",
+                flush=True,
+            )
+        if args.limits:
+            q = parts(k, args.seconds)
+            ms = {name: f"{1000 * q[name]:.3f}" for name in ("physics", "draw", "act", "learn")}
+            print(
+                f"{'':>6} parts, ms per frame or step: physics {ms['physics']} x {k}, draw {ms['draw']}, "
+                f"act {ms['act']}, learn {ms['learn']}: at most {q['limit']:.0f} frames/s; the worker ran at "
+                f"{r['frames_per_s'] / q['limit']:.0%} of it",
                 flush=True,
             )
     return 0

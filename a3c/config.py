@@ -83,6 +83,11 @@ class Config:
     pulls"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
+    value_huber: float = 0.0
+    """> 0: the value loss is a Huber loss with this threshold, in training-reward units (after
+    --advantage-norm's division): the squared error for errors within it, growing linearly beyond, so that one
+    surprising return (the -100 for leaving the playfield) sends the shared torso a value gradient no larger
+    than a threshold-sized error's; 0: the squared error everywhere"""
     max_grad_norm: float = 40.0
     """the worker clips the global gradient norm to this before sending"""
     reward_scale: float = 0.1
@@ -176,7 +181,7 @@ class Config:
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
         for name in (
             "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
-            "delay_compensation", "anchor_coef", "anchor_slack",
+            "delay_compensation", "anchor_coef", "anchor_slack", "value_huber",
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
@@ -245,6 +250,7 @@ PREDATED = {
     "anchor_coef": 0.0,
     "anchor_horizon": 100.0,
     "anchor_slack": 0.0,
+    "value_huber": 0.0,
 }
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 
 from a3c.model import build_model, flatten_parameters, num_parameters, policy_distribution
 
@@ -23,22 +24,36 @@ def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.nda
 
 
 def a3c_loss(
-    logits, values, actions, returns, value_coef: float, entropy_coef: float, scale: float = 1.0, policy="categorical"
+    logits,
+    values,
+    actions,
+    returns,
+    value_coef: float,
+    entropy_coef: float,
+    scale: float = 1.0,
+    policy="categorical",
+    huber: float = 0.0,
 ):
     """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
 
     The advantage R_t - V(s_t) is a constant in the policy term: the critic learns only from its own loss.
     `scale` divides the advantage and the value error (so the value loss by scale**2) before they enter the
     loss; the policy and value losses returned are the unscaled ones, in the units of the returns. `logits` is
-    the policy head's output, read by model.policy_distribution.
+    the policy head's output, read by model.policy_distribution. With `huber` > 0 the value term is, per step,
+    e**2 for a scaled error |e| <= huber and 2 * huber * |e| - huber**2 beyond: the same curve and slope up to
+    the threshold, a slope of 2 * huber after it.
     """
     dist = policy_distribution(logits, policy)
     errors = returns - values
     advantages = errors.detach()
     policy_loss = -(dist.log_prob(actions) * advantages).mean()
     value_loss = errors.pow(2).mean()
+    if huber:
+        value_term = 2.0 * F.huber_loss(errors / scale, torch.zeros_like(errors), delta=huber)
+    else:
+        value_term = value_loss / scale**2
     entropy = dist.entropy().mean()
-    loss = policy_loss / scale + value_coef * value_loss / scale**2 - entropy_coef * entropy
+    loss = policy_loss / scale + value_coef * value_term - entropy_coef * entropy
     return loss, policy_loss.detach(), value_loss.detach(), entropy.detach()
 
 

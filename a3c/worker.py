@@ -163,6 +163,7 @@ class Rollout:
             entropy_coef,
             scale,
             cfg.policy,
+            cfg.value_huber,
         )
         if self.entropy_weight:
             self.entropy_weight.update(float(entropy))

@@ -74,6 +74,26 @@ def test_a_loss_scale_divides_the_advantage_and_the_value_error():
     assert float(values.grad[0]) == pytest.approx(-1.0)
 
 
+def test_a_huber_value_loss_by_hand():
+    """Threshold 1 with scale 2: scaled errors 0.25 (inside: 0.25^2) and 3 (beyond: 2 * 3 - 1 = 5); the value
+    term is their mean times value_coef, and its slope beyond the threshold is capped at 2 per scaled unit."""
+    logits = torch.zeros(2, 2, dtype=torch.float64, requires_grad=True)
+    values = torch.tensor([1.0, -2.0], dtype=torch.float64, requires_grad=True)
+    returns = torch.tensor([1.5, 4.0], dtype=torch.float64)  # errors 0.5 and 6, scaled by 2: 0.25 and 3
+    actions = torch.tensor([0, 1])
+    loss, _, value_loss, _ = a3c_loss(logits, values, actions, returns, 0.5, 0.0, 2.0, huber=1.0)
+    loss.backward()
+    policy_term = -math.log(0.5) * (0.5 + 6.0) / 2 / 2  # mean of -A log p, over the scale
+    assert float(loss.detach()) == pytest.approx(policy_term + 0.5 * (0.25**2 + 5.0) / 2)
+    assert float(value_loss) == pytest.approx((0.25 + 36.0) / 2)  # reported as the plain squared error
+    # d/dV: 0.5 / 2 * d(e^2)/de * de/dV = 0.25 * 2 * 0.25 * (-1 / 2) inside; 0.25 * 2 * (-1 / 2) beyond
+    assert values.grad.tolist() == pytest.approx([-0.0625, -0.25])
+    # without the threshold the second error pulls 3 times as hard (slope 2 * 3 against 2)
+    values.grad = None
+    a3c_loss(logits, values, actions, returns, 0.5, 0.0, 2.0)[0].backward()
+    assert values.grad.tolist() == pytest.approx([-0.0625, -0.75])
+
+
 def test_the_running_advantage_scale_by_hand():
     from a3c.loss import AdvantageScale
 

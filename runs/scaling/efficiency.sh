@@ -15,5 +15,5 @@ S=runs/scaling
   --run w15-lr2.5e-4-seed1=$B/lag-w15/w15-lr2.5e-4 --run w2-advnorm-seed1=$S/w2-advnorm-seed1 \
   --run w2-lr5e-4-seed1=$S/w2-lr5e-4-seed1 \
   --run w2-anchor1-seed2=$S/w2-anchor1-seed2 --run w2-anchor1-seed3=$S/w2-anchor1-seed3 \
-  --run w16-anchor1-seed1=$S/w16-anchor1-seed1 \
-  --targets 100 200 300 500 800 --drop-after 700 --out $S/efficiency.png --json $S/efficiency.json "$@"
+  --run w16-anchor1-seed1=$S/w16-anchor1-seed1 --run w16-anchor1-lr5e-4-seed1=$S/w16-anchor1-lr5e-4-seed1 \
+  --targets 100 200 300 500 700 800 --drop-after 700 --out $S/efficiency.png --json $S/efficiency.json "$@"

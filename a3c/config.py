@@ -83,6 +83,10 @@ class Config:
     pulls"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
+    advantage_clip: float = 0.0
+    """> 0: the advantages in the policy term are clipped to within this of 0, in training-reward units (after
+    --advantage-norm's division), so that one surprising return (the -100 for leaving the playfield) pushes the
+    policy no harder than a threshold-sized advantage would; 0: unclipped"""
     value_huber: float = 0.0
     """> 0: the value loss is a Huber loss with this threshold, in training-reward units (after
     --advantage-norm's division): the squared error for errors within it, growing linearly beyond, so that one
@@ -181,7 +185,7 @@ class Config:
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
         for name in (
             "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
-            "delay_compensation", "anchor_coef", "anchor_slack", "value_huber",
+            "delay_compensation", "anchor_coef", "anchor_slack", "value_huber", "advantage_clip",
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
@@ -251,6 +255,7 @@ PREDATED = {
     "anchor_horizon": 100.0,
     "anchor_slack": 0.0,
     "value_huber": 0.0,
+    "advantage_clip": 0.0,
 }
 
 

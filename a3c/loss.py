@@ -33,6 +33,7 @@ def a3c_loss(
     scale: float = 1.0,
     policy="categorical",
     huber: float = 0.0,
+    advantage_clip: float = 0.0,
 ):
     """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
 
@@ -41,19 +42,25 @@ def a3c_loss(
     loss; the policy and value losses returned are the unscaled ones, in the units of the returns. `logits` is
     the policy head's output, read by model.policy_distribution. With `huber` > 0 the value term is, per step,
     e**2 for a scaled error |e| <= huber and 2 * huber * |e| - huber**2 beyond: the same curve and slope up to
-    the threshold, a slope of 2 * huber after it.
+    the threshold, a slope of 2 * huber after it. With `advantage_clip` > 0 the scaled advantage in the policy
+    term is clipped to [-advantage_clip, advantage_clip].
     """
     dist = policy_distribution(logits, policy)
     errors = returns - values
     advantages = errors.detach()
-    policy_loss = -(dist.log_prob(actions) * advantages).mean()
+    log_prob = dist.log_prob(actions)
+    policy_loss = -(log_prob * advantages).mean()
+    if advantage_clip:
+        policy_term = -(log_prob * (advantages / scale).clamp(-advantage_clip, advantage_clip)).mean()
+    else:
+        policy_term = policy_loss / scale
     value_loss = errors.pow(2).mean()
     if huber:
         value_term = 2.0 * F.huber_loss(errors / scale, torch.zeros_like(errors), delta=huber)
     else:
         value_term = value_loss / scale**2
     entropy = dist.entropy().mean()
-    loss = policy_loss / scale + value_coef * value_term - entropy_coef * entropy
+    loss = policy_term + value_coef * value_term - entropy_coef * entropy
     return loss, policy_loss.detach(), value_loss.detach(), entropy.detach()
 
 

@@ -164,6 +164,7 @@ class Rollout:
             scale,
             cfg.policy,
             cfg.value_huber,
+            cfg.advantage_clip,
         )
         if self.entropy_weight:
             self.entropy_weight.update(float(entropy))

@@ -94,6 +94,21 @@ def test_a_huber_value_loss_by_hand():
     assert values.grad.tolist() == pytest.approx([-0.0625, -0.75])
 
 
+def test_clipped_advantages_by_hand():
+    """Clip 1 with scale 2: scaled advantages 0.25 (kept) and 3 (clipped to 1) weight the log-probabilities;
+    the policy loss reported stays the unclipped one."""
+    logits = torch.zeros(2, 2, dtype=torch.float64, requires_grad=True)
+    values = torch.tensor([1.0, -2.0], dtype=torch.float64)
+    returns = torch.tensor([1.5, 4.0], dtype=torch.float64)  # advantages 0.5 and 6
+    actions = torch.tensor([0, 1])
+    loss, policy_loss, _, _ = a3c_loss(logits, values, actions, returns, 0.0, 0.0, 2.0, advantage_clip=1.0)
+    loss.backward()
+    assert float(loss.detach()) == pytest.approx(-math.log(0.5) * (0.25 + 1.0) / 2)
+    assert float(policy_loss) == pytest.approx(-math.log(0.5) * (0.5 + 6.0) / 2)
+    # d(-A log softmax)/dlogits = -A (onehot - 0.5) / 2 rows: row 1 (action 1, clipped A = 1): [0.25, -0.25]
+    assert logits.grad.flatten().tolist() == pytest.approx([-0.0625, 0.0625, 0.25, -0.25])
+
+
 def test_the_running_advantage_scale_by_hand():
     from a3c.loss import AdvantageScale
 

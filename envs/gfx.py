@@ -170,7 +170,7 @@ def smooth_flipped(canvas: pygame.Surface, band: pygame.Surface, band_top: int, 
         return False
     if out.dtype != np.uint8 or out.ndim != 3 or out.shape[2] != 3 or not out.flags.c_contiguous:
         raise ValueError(f"out must be a C-contiguous (h, w, 3) uint8 array, got {out.dtype} {out.shape}")
-    rgb = (np.array(canvas.get_shifts()[:3], dtype=np.int32) // 8).astype(np.int32)
+    rgb = np.array(canvas.get_shifts()[:3], dtype=np.int32) // 8  # byte offsets of R, G, B
     width, height = canvas.get_size()
     status = lib.smooth_flipped(
         canvas._pixels_address,

@@ -73,28 +73,17 @@ def parts(action_repeat: int, seconds: float) -> dict:
     from a3c.model import sample_action
     from a3c.native import keep_freed_memory
     from a3c.worker import Rollout
-    from envs.bench import actions
+    from envs.bench import frames_per_second
     from envs.car_racing import FastCarRacing
 
     torch.set_num_threads(1)
     keep_freed_memory()
-    plan = actions(100_000)
-
-    def per_frame(env, budget: float) -> float:
-        env.reset(seed=0)
-        frames, start = 0, time.process_time()
-        while time.process_time() - start < budget:
-            *_, terminated, truncated, _ = env.step(plan[frames % len(plan)])
-            frames += 1
-            if terminated or truncated:
-                env.reset(seed=frames)
-        return (time.process_time() - start) / frames
-
     undrawn = FastCarRacing(action_repeat=1)
     blank = np.zeros((96, 96, 3), dtype=np.uint8)
     undrawn._render = lambda mode: blank  # physics and reward only: no frame is drawn
-    physics = per_frame(undrawn, seconds / 4)
-    draw = per_frame(FastCarRacing(action_repeat=1), seconds / 4) - physics
+    # envs.bench's scripted drive; the frame counts aim at about a quarter of `seconds` each
+    physics = 1 / frames_per_second(undrawn, 1, max(200, int(1000 * seconds)), fast=True)
+    draw = 1 / frames_per_second(FastCarRacing(action_repeat=1), 1, max(20, int(75 * seconds)), fast=True) - physics
 
     cfg = Config(action_repeat=action_repeat)
     worker = Rollout(cfg, rank=1)
@@ -106,11 +95,11 @@ def parts(action_repeat: int, seconds: float) -> dict:
         calls += 1
     act = (time.process_time() - start) / calls
     rollouts = [worker.collect() for _ in range(5)]
-    steps, start = 0, time.process_time()
+    steps, done, start = 0, 0, time.process_time()
     while time.process_time() - start < seconds / 4:
-        o, a, r, terminated, *_ = rollouts[steps % len(rollouts)]
+        o, a, r, terminated, *_ = rollouts[done % len(rollouts)]
         worker.gradient(o, a, r, terminated)
-        steps += len(a)
+        steps, done = steps + len(a), done + 1
     learn = (time.process_time() - start) / steps
     step = action_repeat * physics + draw + act + learn
     return {"physics": physics, "draw": draw, "act": act, "learn": learn, "limit": action_repeat / step}

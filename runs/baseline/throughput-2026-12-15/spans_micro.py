@@ -1,3 +1,8 @@
+"""draw_polygons on 101 frames of the reference model's driving: gfx.c before the fill spans were found once
+(commit 456e971) against the current one, alternating. Run from the repository root."""
+
+import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -7,7 +12,11 @@ import pygame
 from a3c import native
 from envs import bench, gfx
 
-old = native.load(Path("/tmp/gfx_old.c"), gfx._FLAGS)
+before = Path(tempfile.mkdtemp()) / "gfx.c"
+before.write_text(
+    subprocess.run(["git", "show", "456e971:envs/gfx.c"], capture_output=True, text=True, check=True).stdout
+)
+old = native.load(before, gfx._FLAGS)
 gfx._declare(old)
 new = gfx.native()
 saved = []

@@ -22,6 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+# About what a lap with every tile visited scores (1000 - 0.1 per frame): where --lr-return-start's scale ends.
+LAP_RETURN = 1000.0
+
 
 class ConfigError(ValueError):
     """A user mistake in the configuration; shown as one line, never as a traceback."""
@@ -109,6 +112,14 @@ class Config:
     auto_settings)"""
     lr_schedule: Literal["linear", "constant"] = "linear"
     """linear anneals the learning rate to 0 at total_frames"""
+    lr_return_start: float = 0.0
+    """> 0: the lr is also scaled down as the best moving average of returns R climbs past this: by
+    (1000 - R) / (1000 - this), 1000 being about what a lap with every tile visited scores, and never below
+    --lr-return-floor; so a policy that drives takes smaller steps whatever the frame count, as a near-
+    deterministic policy is the one a full step can flip (the best, not the current, average: the scale never
+    rises again after a fall); 0: the lr follows --lr-schedule alone"""
+    lr_return_floor: float = 0.1
+    """the smallest scale --lr-return-start applies"""
     rmsprop_alpha: float = 0.99
     """RMSProp smoothing constant"""
     optim_eps: float = 1e-5
@@ -189,6 +200,10 @@ class Config:
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
+        if not 0 <= self.lr_return_start < LAP_RETURN:
+            raise ConfigError(f"--lr-return-start must be in [0, {LAP_RETURN:g}), got {self.lr_return_start}")
+        if not 0 < self.lr_return_floor <= 1:
+            raise ConfigError(f"--lr-return-floor must be in (0, 1], got {self.lr_return_floor}")
         if not 0 < self.gamma <= 1:
             raise ConfigError(f"--gamma must be in (0, 1], got {self.gamma}")
         if not 0 <= self.rmsprop_alpha < 1:
@@ -256,6 +271,8 @@ PREDATED = {
     "anchor_slack": 0.0,
     "value_huber": 0.0,
     "advantage_clip": 0.0,
+    "lr_return_start": 0.0,
+    "lr_return_floor": 0.1,
 }
 
 

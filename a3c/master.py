@@ -224,7 +224,7 @@ class Master(Modes):
                     "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.flat.numel(),
                 })  # fmt: skip
                 self.marks = (cpu, wall, self.busy, c.updates)
-                lr = learning_rate(cfg, c.frames)
+                lr = learning_rate(cfg, c.frames, self.guard.best_return)
                 self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
         return saved
 

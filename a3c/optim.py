@@ -10,14 +10,17 @@ from __future__ import annotations
 import torch
 
 from a3c import fused
-from a3c.config import Config
+from a3c.config import LAP_RETURN, Config
 
 
-def learning_rate(cfg: Config, frames: int) -> float:
-    """The lr at a frame count: constant, or linear from cfg.lr to 0 at total_frames."""
-    if cfg.lr_schedule == "constant":
-        return cfg.lr
-    return cfg.lr * max(0.0, 1.0 - frames / cfg.total_frames)
+def learning_rate(cfg: Config, frames: int, best_return: float = -float("inf")) -> float:
+    """The lr at a frame count: constant, or linear from cfg.lr to 0 at total_frames; with --lr-return-start,
+    scaled down by how far the best moving average `best_return` has climbed past it."""
+    lr = cfg.lr if cfg.lr_schedule == "constant" else cfg.lr * max(0.0, 1.0 - frames / cfg.total_frames)
+    if cfg.lr_return_start and best_return > cfg.lr_return_start:
+        scale = (LAP_RETURN - best_return) / (LAP_RETURN - cfg.lr_return_start)
+        lr *= min(1.0, max(cfg.lr_return_floor, scale))
+    return lr
 
 
 def flat_state(saved: dict) -> dict:

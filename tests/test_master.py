@@ -44,6 +44,25 @@ def test_the_linear_schedule_falls_to_zero_at_the_budget_and_stays_there():
     assert learning_rate(constant, 900) == 1e-3
 
 
+def test_the_return_scale_shrinks_the_step_between_its_start_and_a_lap_and_stops_at_its_floor():
+    """Starting at 500, halfway to 1000 (a best of 750) halves the lr, 900 leaves a fifth, and 980 would leave
+    4% but the floor keeps 10%. It multiplies the linear schedule: at half the budget, 750 gives a quarter."""
+    cfg = Config(lr=1e-3, total_frames=1000, lr_schedule="constant", lr_return_start=500)
+    best = (-float("inf"), 200, 500, 750, 900, 980)
+    assert [learning_rate(cfg, 0, b) for b in best] == pytest.approx([1e-3, 1e-3, 1e-3, 5e-4, 2e-4, 1e-4])
+    assert learning_rate(Config(lr=1e-3, total_frames=1000, lr_return_start=500), 500, 750) == pytest.approx(2.5e-4)
+    assert learning_rate(Config(lr=1e-3, lr_schedule="constant"), 0, 900) == 1e-3  # off by default
+
+
+def test_the_logged_and_applied_lr_follow_the_best_moving_average(tmp_path):
+    """rank 0 steps with the scaled lr once its guard has a best: at a best of 750 from 500, half of 1e-3."""
+    m = master(tmp_path, lr_return_start=500)
+    m.guard.best_return = 750.0
+    gradient(m, 0, [1.0, -2.0])
+    m.update(torch.from_numpy(m.links[0].inbox.payload))
+    assert m.optimizer.param_groups[0]["lr"] == pytest.approx(5e-4)
+
+
 def test_sync_mode_steps_once_on_the_mean_of_the_usable_gradients(tmp_path):
     """Gradients 1 and 3 average to 2. A non-finite one is left out of the mean, not counted as a zero."""
     m = master(tmp_path, mode="sync")

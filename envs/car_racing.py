@@ -9,6 +9,7 @@ pixels with less work:
 - polygons are transformed in numpy in stock's order of operations (bit-identical), culled with stock's own
   test plus a bounding-box test against the window, and drawn in stock's order in one call to envs/gfx.c,
   which redoes pygame's SDL_gfx arithmetic (or by pygame itself, where gfx.c cannot be built);
+- the car's vertices are transformed in numpy too, in Box2D's float32 and pygame's order (envs/car.py);
 - the background fill and the font are done once per frame or once per env, not per polygon;
 - the vertical flip and the downscale to 96x96 are one pass of envs/gfx.c, with pygame's smoothscale
   arithmetic, which reads the canvas bottom up: only the rows under the dashboard are copied flipped.
@@ -30,6 +31,7 @@ from gymnasium.envs.box2d import car_racing as stock
 from gymnasium.envs.box2d.car_racing import CarRacing
 
 from envs import gfx
+from envs.car import CarDrawer
 
 VERIFIED_GYMNASIUM = "1.4.0"
 # envs/gfx.c redoes the drawing arithmetic of the SDL_gfx built into this pygame
@@ -156,6 +158,7 @@ class FastCarRacing(CarRacing):
         self._sentinel = 0
         self._fused = gfx.native() is not None  # the flip and smoothscale in one pass of envs/gfx.c
         self._texts: dict[str, pygame.Surface] = {}
+        self._car_drawer = None
 
     def reset(self, *, seed=None, options=None):
         self.episode_frames = 0
@@ -223,7 +226,13 @@ class FastCarRacing(CarRacing):
             self._mark_above_band()
         self.surf = self._canvas
         self._render_road(zoom, trans, angle)
-        self.car.draw(self.surf, zoom, trans, angle, False)
+        rotation = _rotation(angle)
+        if rotation is None:
+            self.car.draw(self.surf, zoom, trans, angle, False)
+        else:
+            if self._car_drawer is None or self._car_drawer.car is not self.car:  # a new car at every reset
+                self._car_drawer = CarDrawer(self.car)
+            self._car_drawer.draw(self.surf, zoom, trans, rotation)
         if self._fused and gfx.copy_flipped(self._flipped, self._canvas, _BAND_TOP):
             # Only the dashboard's rows of the flipped frame are written; the rest is read from the canvas.
             self.surf = self._flipped

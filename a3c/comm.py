@@ -21,10 +21,13 @@ import time
 import numpy as np
 from mpi4py import MPI
 
+from a3c.config import MAX_ENVS_PER_WORKER
+
 TAG_GRAD = 11
 TAG_PARAMS = 12
 
-MAX_EPISODES = 4  # a rollout stops at an episode end, so one slot is used; the rest is headroom
+# each env of a worker stops its part of a rollout at an episode end, so at most one episode each
+MAX_EPISODES = MAX_ENVS_PER_WORKER
 
 # Gradient header: int32 slots, then float32 slots.
 G_VERSION, G_STEPS, G_FRAMES, G_EPISODES, G_STATUS, G_ENV_RESTARTS = 0, 1, 2, 3, 4, 5

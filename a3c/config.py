@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+# The finished episodes a gradient message has room for: one per env of a worker.
+MAX_ENVS_PER_WORKER = 16
 # About what a lap with every tile visited scores (1000 - 0.1 per frame): where --lr-return-start's scale ends.
 LAP_RETURN = 1000.0
 
@@ -63,6 +65,10 @@ class Config:
     # Algorithm
     n_steps: int = 20
     """agent steps per rollout before a gradient is sent (fewer when an episode ends)"""
+    envs_per_worker: int = 1
+    """envs each worker steps side by side, acting for all of them with one batched forward pass (cheaper per
+    observation than one at a time); a rollout is up to n_steps agent steps of each, and one gradient over all
+    of them (the loss is a mean, so this many times the samples per update); at most 16"""
     gamma: float = 0.99
     """discount factor per agent step"""
     entropy_coef: float = 0.01
@@ -179,7 +185,15 @@ class Config:
 
     def validate(self) -> Config:
         """Raise ConfigError naming the first option whose value makes no sense."""
-        positive_int = ("total_frames", "n_steps", "action_repeat", "frame_stack", "return_window", "hidden_size")
+        positive_int = (
+            "total_frames",
+            "n_steps",
+            "envs_per_worker",
+            "action_repeat",
+            "frame_stack",
+            "return_window",
+            "hidden_size",
+        )
         for name in positive_int:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{flag(name)} must be at least 1, got {getattr(self, name)}")
@@ -200,6 +214,8 @@ class Config:
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
+        if self.envs_per_worker > MAX_ENVS_PER_WORKER:
+            raise ConfigError(f"--envs-per-worker must be at most {MAX_ENVS_PER_WORKER}, got {self.envs_per_worker}")
         if not 0 <= self.lr_return_start < LAP_RETURN:
             raise ConfigError(f"--lr-return-start must be in [0, {LAP_RETURN:g}), got {self.lr_return_start}")
         if not 0 < self.lr_return_floor <= 1:
@@ -273,6 +289,7 @@ PREDATED = {
     "advantage_clip": 0.0,
     "lr_return_start": 0.0,
     "lr_return_floor": 0.1,
+    "envs_per_worker": 1,
 }
 
 
@@ -440,14 +457,15 @@ def describe_auto(chosen: dict, workers: int) -> str:
 TRAIN_SEEDS_FROM = 2**31
 
 
-def worker_seed(seed: int, rank: int, start_frame: int = 0, restart: int = 0) -> int:
-    """Rank r's seed for its env, its action space and torch, in [2**31, 2**32).
+def worker_seed(seed: int, rank: int, start_frame: int = 0, restart: int = 0, env: int = 0) -> int:
+    """Rank r's seed for its env, its action space and torch, in [2**31, 2**32); `env` > 0 for its other envs
+    (--envs-per-worker).
 
     A resumed run draws again from the frame it resumed at, so it does not replay its first episodes; an env
     rebuilt after a failure draws from its restart count. A hash, not a sum: seed + 10,000 * rank + resume frame put
     a run resumed near 990 k frames onto the test seeds from 1,000,000 up.
     """
-    key = f"{seed}:{rank}:{start_frame}:{restart}".encode()
+    key = f"{seed}:{rank}:{start_frame}:{restart}{f':{env}' if env else ''}".encode()
     draw = int.from_bytes(hashlib.sha256(key).digest()[:8], "little")
     return TRAIN_SEEDS_FROM + draw % TRAIN_SEEDS_FROM
 

@@ -6,6 +6,7 @@ import contextlib
 import os
 import time
 import traceback
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -63,32 +64,54 @@ class DormantUnits:
         return float(np.mean(current - np.concatenate(self.last_positive) >= self.WINDOW))
 
 
+class Segment(NamedTuple):
+    """One env's part of a rollout: its observations (one more than its actions: the bootstrap state last),
+    actions, scaled rewards, and whether its episode terminated (no bootstrap) at the end."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: bool
+
+
 class Rollout:
-    """One worker's env, model and message buffers."""
+    """One worker's envs, model and message buffers."""
 
     def __init__(self, cfg: Config, rank: int, start_frame: int = 0):
         self.cfg = cfg
         self.key = (cfg.seed, rank, start_frame)
         self.seed = worker_seed(*self.key)
         torch.manual_seed(self.seed)
-        self.env = envs.make_env_from_config(cfg)()
-        self.obs, _ = self.env.reset(seed=self.seed)
+        self.restarts = 0
+        self.envs, self.obs = [], []
+        self.start_envs()
         self.env.action_space.seed(self.seed)
         n_actions = envs.action_count(self.env.action_space)
-        self.model = build_model(cfg, self.obs.shape, n_actions)
+        self.model = build_model(cfg, self.obs[0].shape, n_actions)
         n = num_parameters(self.model)
         self.grad_msg = comm.GradientMessage(n)
         self.params_msg = comm.ParamsMessage(n)
         # The model reads its weights straight from the receive buffer and writes its gradient straight into
         # the send buffer.
         flatten_parameters(self.model, self.params_msg.payload, self.grad_msg.payload)
-        self.episode_steps = 0
-        self.restarts = 0
         # the advantages' running RMS: --advantage-norm's divisor, and a factor of the anchor's weight
         self.advantage_scale = AdvantageScale()
         self.dormant = DormantUnits(self.model)
         self.entropy_weight = EntropyWeight(cfg.entropy_coef, cfg.entropy_target) if cfg.entropy_target else None
-        self.anchor = PolicyAnchor(cfg, self.obs.shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
+        self.anchor = PolicyAnchor(cfg, self.obs[0].shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
+
+    @property
+    def env(self):
+        """The first env: the only one at --envs-per-worker 1, and whose action space samples for all."""
+        return self.envs[0]
+
+    def start_envs(self) -> None:
+        """--envs-per-worker fresh envs, each reset from its own seed (the first from the worker's)."""
+        self.envs = [envs.make_env_from_config(self.cfg)() for _ in range(self.cfg.envs_per_worker)]
+        self.obs = [
+            env.reset(seed=worker_seed(*self.key, restart=self.restarts, env=j))[0] for j, env in enumerate(self.envs)
+        ]
+        self.episode_steps = [0] * len(self.envs)
 
     def received(self, version: int) -> None:
         """New parameters have landed in params_msg."""
@@ -96,67 +119,93 @@ class Rollout:
             self.anchor.follow(self.params_msg.payload, version)
 
     def restart_env(self) -> None:
-        """A fresh env after one raised: the partial episode is dropped, the seed sequence moves on."""
-        with contextlib.suppress(Exception):  # a broken env may fail to close too; it is discarded either way
-            self.env.close()
+        """Fresh envs after one raised: the partial episodes are dropped, the seed sequence moves on."""
+        for env in self.envs:
+            with contextlib.suppress(Exception):  # a broken env may fail to close too; it is discarded either way
+                env.close()
         self.restarts += 1
-        self.env = envs.make_env_from_config(self.cfg)()
-        self.obs, _ = self.env.reset(seed=worker_seed(*self.key, restart=self.restarts))
-        self.episode_steps = 0
+        self.start_envs()
 
-    def collect(self):
-        """Up to n_steps agent steps; stops early at the end of an episode."""
-        cfg = self.cfg
-        obs = np.empty((cfg.n_steps + 1, *self.obs.shape), dtype=np.uint8)
+    def collect(self) -> tuple[list[Segment], int, list[tuple[float, int]]]:
+        """(a Segment per env, frames, finished episodes): up to n_steps agent steps of every env, each env
+        stopping early at the end of its episode. The envs act together, with one forward pass for all."""
+        cfg, count = self.cfg, len(self.envs)
+        shape = self.obs[0].shape
+        obs = np.empty((count, cfg.n_steps + 1, *shape), dtype=np.uint8)
         space = self.env.action_space
-        actions = np.empty((cfg.n_steps, *space.shape), dtype=np.int64 if space.shape == () else np.float32)
-        rewards = np.empty(cfg.n_steps, dtype=np.float32)
-        frames, episodes, terminated = 0, [], False
-        t = 0
-        while t < cfg.n_steps:
-            obs[t] = self.obs
+        actions = np.empty((count, cfg.n_steps, *space.shape), dtype=np.int64 if space.shape == () else np.float32)
+        rewards = np.empty((count, cfg.n_steps), dtype=np.float32)
+        steps, terminated = [0] * count, [False] * count
+        frames, episodes = 0, []
+        running = list(range(count))
+        for t in range(cfg.n_steps):
+            for j in running:
+                obs[j, t] = self.obs[j]
             with torch.no_grad():
-                logits, _ = self.model(torch.from_numpy(self.obs[None]))
-                action = sample_action(logits, cfg.policy)[0]
+                logits, _ = self.model(torch.from_numpy(obs[running, t] if count > 1 else obs[0, t : t + 1]))
+                action = sample_action(logits, cfg.policy)
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
-                actions[t] = (action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action).numpy()
-            self.obs, rewards[t], terminated, truncated, info = self.env.step(actions[t])
-            t += 1
-            self.episode_steps += 1
-            if terminated or truncated:
-                ep = info["episode"]
-                length = int(ep["l"])
-                # Only the last agent step of an episode can hold fewer than action_repeat frames.
-                frames += length - cfg.action_repeat * (self.episode_steps - 1)
-                episodes.append((float(ep["r"]), length))
+                action = (action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action).numpy()
+            ended = []
+            for k, j in enumerate(running):
+                actions[j, t] = action[k]
+                self.obs[j], rewards[j, t], term, truncated, info = self.envs[j].step(actions[j, t])
+                steps[j] += 1
+                self.episode_steps[j] += 1
+                if term or truncated:
+                    ep = info["episode"]
+                    length = int(ep["l"])
+                    # Only the last agent step of an episode can hold fewer than action_repeat frames.
+                    frames += length - cfg.action_repeat * (self.episode_steps[j] - 1)
+                    episodes.append((float(ep["r"]), length))
+                    terminated[j] = bool(term)
+                    ended.append(j)
+                else:
+                    frames += cfg.action_repeat
+            running = [j for j in running if j not in ended]
+            if not running:
                 break
-            frames += cfg.action_repeat
-        # The observation after the last action: the bootstrap state, and for a truncated episode the real
-        # final state, not the reset one.
-        obs[t] = self.obs
-        if episodes:
-            self.obs, _ = self.env.reset()
-            self.episode_steps = 0
-        return obs[: t + 1], actions[:t], rewards[:t] * cfg.reward_scale, terminated, frames, episodes
+        segments = []
+        for j in range(count):
+            # The observation after the last action: the bootstrap state, and for a truncated episode the real
+            # final state, not the reset one.
+            obs[j, steps[j]] = self.obs[j]
+            if j not in running:
+                self.obs[j], _ = self.envs[j].reset()
+                self.episode_steps[j] = 0
+            n = steps[j]
+            segments.append(Segment(obs[j, : n + 1], actions[j, :n], rewards[j, :n] * cfg.reward_scale, terminated[j]))
+        return segments, frames, episodes
 
-    def gradient(self, obs, actions, rewards, terminated):
-        """Fill grad_msg.payload with the clipped gradient of the A3C loss; return the loss terms."""
+    def gradient(self, segments: list[Segment]):
+        """Fill grad_msg.payload with the clipped gradient of the A3C loss over every segment's steps; return
+        the loss terms."""
         cfg = self.cfg
+        obs = segments[0].obs if len(segments) == 1 else np.concatenate([s.obs for s in segments])
+        # rows that are a step (not a segment's bootstrap state), and the bootstrap rows
+        last = np.cumsum([len(s.obs) for s in segments]) - 1
+        steps = np.ones(len(obs), dtype=bool)
+        steps[last] = False
         self.dormant.recording = True
         try:
             logits, values = self.model(torch.from_numpy(obs))
         finally:
             self.dormant.recording = False
         dormant = self.dormant.fraction()
-        bootstrap = 0.0 if terminated else float(values[-1].detach())
-        returns = nstep_returns(rewards, bootstrap, cfg.gamma)
-        advantages = returns - values[:-1].detach().numpy()
+        after = values.detach().numpy()[last]
+        returns = np.concatenate([
+            nstep_returns(s.rewards, 0.0 if s.terminated else float(v), cfg.gamma) for s, v in zip(segments, after)
+        ])  # fmt: skip
+        keep = torch.from_numpy(steps)
+        step_logits, step_values = (logits[:-1], values[:-1]) if len(segments) == 1 else (logits[keep], values[keep])
+        advantages = returns - step_values.detach().numpy()
+        actions = segments[0].actions if len(segments) == 1 else np.concatenate([s.actions for s in segments])
         floored = self.advantage_scale.update(advantages)
         scale = floored if cfg.advantage_norm == "running" else 1.0
         entropy_coef = self.entropy_weight.weight if self.entropy_weight else cfg.entropy_coef
         loss, policy_loss, value_loss, entropy = a3c_loss(
-            logits[:-1],
-            values[:-1],
+            step_logits,
+            step_values,
             torch.from_numpy(actions),
             torch.from_numpy(returns),
             cfg.value_coef,
@@ -170,7 +219,7 @@ class Rollout:
             self.entropy_weight.update(float(entropy))
         kl, kl_weight = 0.0, 0.0
         if self.anchor:
-            kl_term = anchor_kl(logits[:-1], self.anchor.logits(torch.from_numpy(obs[:-1])), cfg.policy)
+            kl_term = anchor_kl(step_logits, self.anchor.logits(torch.from_numpy(obs[steps])), cfg.policy)
             kl_weight = anchor_weight(cfg.anchor_coef, self.advantage_scale.rms, scale)
             loss = loss + kl_weight * anchor_penalty(kl_term, cfg.anchor_slack)
             kl = float(kl_term.detach())
@@ -232,8 +281,8 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
         try:
             if faults.get("env_error") in (0, rollouts):
                 raise RuntimeError(f"injected env failure (A3C_FAULT) in rollout {rollouts}")
-            obs, actions, rewards, terminated, frames, episodes = worker.collect()
-            stats = worker.gradient(obs, actions, rewards, terminated)
+            segments, frames, episodes = worker.collect()
+            stats = worker.gradient(segments)
         except Exception:  # noqa: BLE001 - any env error; the traceback is printed, the env rebuilt
             failures += 1
             print(f"rank {world.rank}: env failed ({failures} in a row):\n{traceback.format_exc()}", flush=True)
@@ -246,7 +295,7 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
             failures = 0
             restarts, reported = worker.restarts - reported, worker.restarts
             worker.grad_msg.write_header(
-                version, len(actions), frames, *stats, episodes=episodes, env_restarts=restarts
+                version, sum(len(s.actions) for s in segments), frames, *stats, episodes=episodes, env_restarts=restarts
             )
             if faults.get("nan_gradient") == rollouts:
                 worker.grad_msg.payload[::7] = np.nan
@@ -256,5 +305,6 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
             return stop.exit_code()
         if not comm.wait(recv, poll, give_up=give_up):
             return stop.exit_code()
-    worker.env.close()
+    for env in worker.envs:
+        env.close()
     return 0

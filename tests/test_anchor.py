@@ -86,16 +86,16 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     from tests.test_returns import scripted_rollout
 
     plain = scripted_rollout(monkeypatch, length=100, ending="running")
-    plain_actions = plain.collect()[1]  # the workers draw from torch's global stream, which a Rollout seeds
+    plain_actions = plain.collect()[0][0].actions  # the workers draw from torch's global stream, which a Rollout seeds
     anchored = scripted_rollout(monkeypatch, length=100, ending="running", anchor_coef=1.0)
     assert plain.anchor is None and anchored.anchor is not None
     assert np.array_equal(plain.params_msg.payload, anchored.params_msg.payload)  # same seed, same weights
     anchored.received(version=0)
-    data = anchored.collect()[:4]
+    data = anchored.collect()[0]
     # building the anchor drew nothing from the worker's random stream: both sample the same actions
-    assert np.array_equal(plain_actions, data[1])
-    plain_stats = plain.gradient(*data)
-    stats = anchored.gradient(*data)
+    assert np.array_equal(plain_actions, data[0].actions)
+    plain_stats = plain.gradient(data)
+    stats = anchored.gradient(data)
     assert plain_stats[-2] == 0.0 and stats[-2] == pytest.approx(0.0, abs=1e-7)  # the KL
     np.testing.assert_allclose(anchored.grad_msg.payload, plain.grad_msg.payload, rtol=1e-5, atol=1e-7)
 
@@ -104,7 +104,7 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     elsewhere = anchored.params_msg.payload + noise
     anchored.anchor.follow(elsewhere, version=10_000)  # 10,000 updates at a horizon of 100: all the way there
     np.testing.assert_allclose(anchored.anchor.weights, elsewhere, rtol=1e-6)
-    stats = anchored.gradient(*data)
+    stats = anchored.gradient(data)
     assert stats[-2] > 0
     assert not np.allclose(anchored.grad_msg.payload, plain.grad_msg.payload, rtol=1e-5, atol=1e-7)
 
@@ -123,7 +123,7 @@ def test_the_anchor_weight_follows_the_advantages_scale(monkeypatch):
     for norm, expected in (("none", 0.5 * 4.120381), ("running", 0.5)):
         rollout = scripted_rollout(monkeypatch, length=100, ending="running", anchor_coef=0.5, advantage_norm=norm)
         rollout.received(version=0)
-        stats = rollout.gradient(*rollout.collect()[:4])
+        stats = rollout.gradient(rollout.collect()[0])
         assert stats[4] == pytest.approx(4.120381, rel=1e-6)  # the rollout's own advantage RMS
         assert stats[-1] == pytest.approx(expected, rel=1e-6)
 

@@ -53,6 +53,12 @@ def test_cli_sets_fields():
         (["--anchor-coef", "1", "--anchor-horizon", "0"], "--anchor-horizon"),
         (["--anchor-coef", "1", "--anchor-horizon", "inf"], "--anchor-horizon"),
         (["--anchor-coef", "1", "--anchor-slack", "-0.1"], "--anchor-slack"),
+        (["--envs-per-worker", "0"], "--envs-per-worker"),
+        (["--envs-per-worker", "17"], "--envs-per-worker"),
+        (["--lr-return-start", "1000"], "--lr-return-start"),
+        (["--lr-return-start", "-1"], "--lr-return-start"),
+        (["--lr-return-floor", "0"], "--lr-return-floor"),
+        (["--lr-return-floor", "1.5"], "--lr-return-floor"),
     ],
 )
 def test_nonsense_is_refused_naming_the_option(argv, option):

@@ -95,3 +95,15 @@ def test_a_beta_policy_trains_and_is_scored_with_continuous_actions(mpirun, tmp_
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     assert -150 < json.loads(out.read_text())["mean"] < 1000
+
+
+def test_a_worker_with_several_envs_sends_one_gradient_for_all(mpirun, tmp_path):
+    """One worker, three envs, 3,300 frames: every env reaches the 1,000-frame limit, so three episodes end,
+    and each gradient carries up to 3 x 20 agent steps of 4 frames, where one env's carries at most 80."""
+    run_dir = tmp_path / "run"
+    args = f"--total-frames 3300 --run-dir {run_dir} --envs-per-worker 3 --seed 3 --return-window 1".split()
+    result = mpirun(2, "-m", "a3c.train", *args, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["frames"] >= 3300 and summary["episodes"] >= 3
+    assert summary["frames"] / summary["gradients"] > 200

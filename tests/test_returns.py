@@ -50,11 +50,24 @@ class ScriptedEnv(gym.Env):
 
 
 def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0, **options):
+    """A Rollout over ScriptedEnvs with a critic of V = value; `length` and `ending` may be lists, one per env
+    (--envs-per-worker), in the order the worker builds its envs."""
+    lengths = list(length) if isinstance(length, (list, tuple)) else [length]
+    endings = list(ending) if isinstance(ending, (list, tuple)) else [ending] * len(lengths)
+    built = []
+
     def make(cfg, **kwargs):
-        return lambda: RepeatAction(
-            envs.DiscreteActions(envs.EpisodeFrames(ScriptedEnv(length, ending)), envs.ACTION_SETS["default"]),
-            repeat,
-        )
+        def one():
+            j = len(built) % len(lengths)
+            built.append(j)
+            return RepeatAction(
+                envs.DiscreteActions(
+                    envs.EpisodeFrames(ScriptedEnv(lengths[j], endings[j])), envs.ACTION_SETS["default"]
+                ),
+                repeat,
+            )
+
+        return one
 
     monkeypatch.setattr(envs, "make_env_from_config", make)
     cfg = Config(n_steps=n_steps, action_repeat=repeat, gamma=0.5, reward_scale=0.5, value_coef=1.0, **options)
@@ -79,7 +92,8 @@ def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0
 def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
     rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
-    obs, actions, rewards, term, frames, episodes = rollout.collect()
+    segments, frames, episodes = rollout.collect()
+    ((obs, actions, rewards, term),) = segments
     steps = 3 if ending != "running" else 5
     assert len(actions) == steps and term is terminated
     assert frames == (5 if ending != "running" else 10)
@@ -88,6 +102,33 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     assert obs[-1, 0, 0, 0] == (5 if ending != "running" else 10)
     if ending != "running":
         assert episodes == [(5.0, 5)]  # raw reward and raw frames, not scaled
-        assert rollout.obs[0, 0, 0] == 0  # the env was reset for the next rollout
-    _, value_loss, *_ = rollout.gradient(obs, actions, rewards, term)
+        assert rollout.obs[0][0, 0, 0] == 0  # the env was reset for the next rollout
+    _, value_loss, *_ = rollout.gradient(segments)
     assert value_loss == pytest.approx(np.mean((np.array(returns) - 7.0) ** 2), rel=1e-5)
+
+
+def test_envs_of_one_worker_each_end_their_own_part_of_the_rollout(monkeypatch):
+    """Three envs, 5 agent steps of 2 frames: the first terminates after 5 frames (steps of 2, 2, 1), the
+    second is truncated after 3 (2, 1), the third runs on. Each env's part has its own bootstrap: the
+    returns are those of test_rollout_bootstrap for the first and third, and for the second, rewards 1 and
+    0.5 with V = 7 after: 0.5 + 3.5 = 4, 1 + 2 = 3. The value loss is the mean over all 10 steps."""
+    rollout = scripted_rollout(monkeypatch, [5, 3, 100], ["terminated", "truncated", "running"], envs_per_worker=3)
+    segments, frames, episodes = rollout.collect()
+    assert [len(s.actions) for s in segments] == [3, 2, 5]
+    assert [s.terminated for s in segments] == [True, False, False]
+    assert frames == 5 + 3 + 10
+    assert sorted(episodes) == [(3.0, 3), (5.0, 5)]
+    # each part ends on its real last state; the two finished envs were reset, the running one was not
+    assert [int(s.obs[-1, 0, 0, 0]) for s in segments] == [5, 3, 10]
+    assert [int(o[0, 0, 0]) for o in rollout.obs] == [0, 0, 10]
+    returns = [1.625, 1.25, 0.5] + [4.0, 3.0] + [2.15625, 2.3125, 2.625, 3.25, 4.5]
+    _, value_loss, *_ = rollout.gradient(segments)
+    assert value_loss == pytest.approx(np.mean((np.array(returns) - 7.0) ** 2), rel=1e-5)
+
+
+def test_the_envs_of_a_worker_start_from_different_seeds(monkeypatch):
+    from a3c.config import worker_seed
+
+    seeds = {worker_seed(7, 1, env=j) for j in range(4)} | {worker_seed(7, 2)}
+    assert len(seeds) == 5
+    assert worker_seed(7, 1, env=0) == worker_seed(7, 1)  # one env per worker keeps the seeds it always had

@@ -3,6 +3,7 @@
     python -m a3c.bench.worker --seconds 20 --action-repeat 1 2 4 8
     python -m a3c.bench.worker --action-repeat 4 --anchor-coef 0 1   # the cost of --anchor-coef
     python -m a3c.bench.worker --action-repeat 4 --limits            # against the sum of its parts
+    python -m a3c.bench.worker --action-repeat 4 --envs-per-worker 1 4   # one env against four, batched
 
 All settings run one after another in this process, so their ratios are comparable.
 """
@@ -16,7 +17,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0) -> dict:
+def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0, envs_per_worker: int = 1) -> dict:
     import torch
 
     from a3c.config import Config
@@ -25,25 +26,30 @@ def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0) -> dic
 
     torch.set_num_threads(1)
     keep_freed_memory()  # as a3c.train's workers do
-    worker = Rollout(Config(action_repeat=action_repeat, anchor_coef=anchor_coef), rank=1)
-    env_step, frames, collect_time, grad_time = worker.env.step, 0, 0.0, 0.0
+    cfg = Config(action_repeat=action_repeat, anchor_coef=anchor_coef, envs_per_worker=envs_per_worker)
+    worker = Rollout(cfg, rank=1)
+    frames, collect_time, grad_time = 0, 0.0, 0.0
     env_time, rollouts = 0.0, 0
 
-    def timed_step(action):
-        nonlocal env_time
-        t = time.perf_counter()
-        out = env_step(action)
-        env_time += time.perf_counter() - t
-        return out
+    def timed(env_step):
+        def step(action):
+            nonlocal env_time
+            t = time.perf_counter()
+            out = env_step(action)
+            env_time += time.perf_counter() - t
+            return out
 
-    worker.env.step = timed_step
+        return step
+
+    for env in worker.envs:
+        env.step = timed(env.step)
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
         t0 = time.perf_counter()
         worker.received(version=rollouts)  # as after each receive: the anchor's average folds in the weights
-        obs, actions, rewards, terminated, n, _ = worker.collect()
+        segments, n, _ = worker.collect()
         t1 = time.perf_counter()
-        worker.gradient(obs, actions, rewards, terminated)
+        worker.gradient(segments)
         t2 = time.perf_counter()
         frames, collect_time, grad_time = frames + n, collect_time + t1 - t0, grad_time + t2 - t1
         rollouts += 1
@@ -51,6 +57,7 @@ def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0) -> dic
     return {
         "action_repeat": action_repeat,
         "anchor_coef": anchor_coef,
+        "envs_per_worker": envs_per_worker,
         "frames_per_s": frames / total,
         "gradients_per_s": rollouts / total,
         "env_share": env_time / total,
@@ -87,7 +94,7 @@ def parts(action_repeat: int, seconds: float) -> dict:
 
     cfg = Config(action_repeat=action_repeat)
     worker = Rollout(cfg, rank=1)
-    obs = torch.from_numpy(np.ascontiguousarray(worker.obs[None]))
+    obs = torch.from_numpy(np.ascontiguousarray(worker.obs[0][None]))
     calls, start = 0, time.process_time()
     while time.process_time() - start < seconds / 4:
         with torch.no_grad():
@@ -97,9 +104,9 @@ def parts(action_repeat: int, seconds: float) -> dict:
     rollouts = [worker.collect() for _ in range(5)]
     steps, done, start = 0, 0, time.process_time()
     while time.process_time() - start < seconds / 4:
-        o, a, r, terminated, *_ = rollouts[done % len(rollouts)]
-        worker.gradient(o, a, r, terminated)
-        steps, done = steps + len(a), done + 1
+        segments = rollouts[done % len(rollouts)][0]
+        worker.gradient(segments)
+        steps, done = steps + sum(len(s.actions) for s in segments), done + 1
     learn = (time.process_time() - start) / steps
     step = action_repeat * physics + draw + act + learn
     return {"physics": physics, "draw": draw, "act": act, "learn": learn, "limit": action_repeat / step}
@@ -110,17 +117,21 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="seconds per setting")
     p.add_argument("--action-repeat", type=int, nargs="+", default=[1, 2, 4, 8])
     p.add_argument("--anchor-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
+    p.add_argument("--envs-per-worker", type=int, nargs="+", default=[1], help="each value is one setting")
     p.add_argument("--limits", action="store_true", help="also time each part of a step alone, and their sum")
     args = p.parse_args(argv)
-    print(f"{'repeat':>6} {'anchor':>6} {'frames/s':>9} {'env':>6} {'act':>6} {'grad':>6}")
+    if min(args.envs_per_worker) < 1:
+        p.error(f"--envs-per-worker must be at least 1, got {min(args.envs_per_worker)}")
+    print(f"{'repeat':>6} {'anchor':>6} {'envs':>4} {'frames/s':>9} {'env':>6} {'act':>6} {'grad':>6}")
     for k in args.action_repeat:
         for coef in args.anchor_coef:
-            r = measure(k, args.seconds, coef)
-            print(
-                f"{k:>6} {coef:>6g} {r['frames_per_s']:9.1f} {100 * r['env_share']:5.1f}% "
-                f"{100 * r['forward_share']:5.1f}% {100 * r['gradient_share']:5.1f}%",
-                flush=True,
-            )
+            for count in args.envs_per_worker:
+                r = measure(k, args.seconds, coef, count)
+                print(
+                    f"{k:>6} {coef:>6g} {count:>4} {r['frames_per_s']:9.1f} {100 * r['env_share']:5.1f}% "
+                    f"{100 * r['forward_share']:5.1f}% {100 * r['gradient_share']:5.1f}%",
+                    flush=True,
+                )
         if args.limits:
             q = parts(k, args.seconds)
             ms = {name: f"{1000 * q[name]:.3f}" for name in ("physics", "draw", "act", "learn")}

@@ -1,6 +1,7 @@
 """Score a checkpoint the way the papers do: mean ± std of the raw reward over N stock CarRacing episodes.
 
     python -m a3c.evaluate runs/reference/model.pt --episodes 100 --json eval.json
+    python -m a3c.evaluate --expert                 # a3c.expert's driving from the game's state: the ceiling
     mpirun -n 4 python -m mpi4py -m a3c.evaluate CHECKPOINT      # episodes spread over the ranks
 
 Only the agent's own observation and action wrappers go around gymnasium's stock env. Training-only settings
@@ -28,7 +29,7 @@ TAG_RESULT = 21
 
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="a3c.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("checkpoint", type=Path, help="a checkpoint (last.pt, best.pt or a shipped model.pt)")
+    p.add_argument("checkpoint", type=Path, nargs="?", help="a checkpoint (last.pt, best.pt or a shipped model.pt)")
     p.add_argument("--episodes", type=int, default=100, help="test episodes")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode; episode i uses seed+i")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
@@ -39,9 +40,21 @@ def parse_args(argv):
         help="score on FastCarRacing-v0 (pixel-identical, faster) instead of the stock env",
     )
     p.add_argument("--random", action="store_true", help="uniform random actions: the baseline to beat")
+    p.add_argument(
+        "--expert",
+        nargs="?",
+        const="continuous",
+        choices=["continuous", "discrete"],
+        help="score a3c.expert instead of a checkpoint: its own continuous driving every frame, or mapped onto "
+        "the default discrete actions at the default action repeat, as it labels states for a learner",
+    )
     p.add_argument("--video", type=Path, default=None, help="record the first episodes of rank 0 here (mp4)")
     p.add_argument("--video-episodes", type=int, default=3, help="episodes to record with --video")
     args = p.parse_args(argv)
+    if (args.checkpoint is None) == (args.expert is None):
+        p.error("give a checkpoint or --expert, not both" if args.expert else "a checkpoint is needed (or --expert)")
+    if args.expert and (args.sample or args.random):
+        p.error("--expert drives by itself: --sample and --random do not apply")
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     if args.seed < 0:
@@ -56,8 +69,9 @@ def parse_args(argv):
     return args
 
 
-def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False):
-    """The stock env (or its pixel-identical fast twin) with the agent's observation/action wrappers only."""
+def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False, continuous=False):
+    """The stock env (or its pixel-identical fast twin) with the agent's observation/action wrappers only;
+    `continuous` keeps CarRacing's own actions (a3c.expert's)."""
     import envs
 
     return envs.make_env(
@@ -67,8 +81,22 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False):
         cfg.frame_stack,
         video_dir=str(video_dir) if video_dir else None,
         video_episodes=video_episodes,
-        policy=cfg.policy,
+        policy="continuous" if continuous else cfg.policy,
     )()
+
+
+def expert_actor(kind: str, env, action_set):
+    """obs -> action of a3c.expert, which reads the game's state and ignores the observation."""
+    from a3c.expert import Expert
+
+    expert = Expert()
+
+    def act(obs):
+        if expert.env is None or expert.track is not env.unwrapped.track:  # a new episode, a new track
+            expert.reset(env)
+        return expert.command() if kind == "continuous" else expert.discrete(action_set)
+
+    return act
 
 
 def actor(model, policy: str, env=None):
@@ -139,15 +167,27 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     world = MPI.COMM_WORLD
-    try:
-        cfg, model, _ = load_model(args.checkpoint)
-    except CheckpointError as e:
-        if world.rank == 0:
-            print(f"a3c.evaluate: error: {e}", file=sys.stderr)
-        return 2
-    model.eval()
-    policy = "random" if args.random else "sample" if args.sample else "greedy"
-    env = make_eval_env(cfg, args.video if world.rank == 0 else None, args.video_episodes, args.fast)
+    video = args.video if world.rank == 0 else None
+    if args.expert:
+        import envs
+        from a3c.config import Config
+
+        cfg, policy = Config(), f"expert {args.expert}"
+        if args.expert == "continuous":  # every frame, in CarRacing's own action space
+            cfg = Config(action_repeat=1, frame_stack=1)
+        env = make_eval_env(cfg, video, args.video_episodes, args.fast, continuous=args.expert == "continuous")
+        act = expert_actor(args.expert, env, envs.ACTION_SETS[cfg.action_set])
+    else:
+        try:
+            cfg, model, _ = load_model(args.checkpoint)
+        except CheckpointError as e:
+            if world.rank == 0:
+                print(f"a3c.evaluate: error: {e}", file=sys.stderr)
+            return 2
+        model.eval()
+        policy = "random" if args.random else "sample" if args.sample else "greedy"
+        env = make_eval_env(cfg, video, args.video_episodes, args.fast)
+        act = actor(model, policy, env)
     mine = list(range(world.rank, args.episodes, world.size))
     results: dict[int, tuple[float, int]] = {}
     start = time.monotonic()
@@ -162,7 +202,6 @@ def main(argv=None) -> int:
             flush=True,
         )
 
-    act = actor(model, policy, env)
     for index in mine:
         ret, length = run_episode(env, act, args.seed + index)
         if world.rank == 0:
@@ -181,7 +220,8 @@ def main(argv=None) -> int:
         order = sorted(results)
         env_id = env.unwrapped.spec.id
         returns, lengths = [results[i][0] for i in order], [results[i][1] for i in order]
-        summary = summarize(returns, lengths, args.seed, args.checkpoint, policy, env_id)
+        source = args.checkpoint if args.checkpoint else f"a3c.expert ({args.expert})"
+        summary = summarize(returns, lengths, args.seed, source, policy, env_id)
         print(
             f"{env_id} over {summary['episodes']} episodes: {summary['mean']:.1f} ± {summary['std']:.1f} "
             f"(min {summary['min']:.1f}, max {summary['max']:.1f})",

@@ -114,7 +114,8 @@ def make_env(
     policy: str = "categorical",
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
-    takes continuous actions in [0, 1]^3 instead of action_set's discrete ones."""
+    takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
+    own (steer, gas, brake), as a3c.expert drives."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -124,7 +125,10 @@ def make_env(
         if video_dir:
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
         env = EpisodeFrames(env)
-        env = UnitBoxActions(env) if policy == "beta" else DiscreteActions(env, ACTION_SETS[action_set])
+        if policy == "beta":
+            env = UnitBoxActions(env)
+        elif policy != "continuous":
+            env = DiscreteActions(env, ACTION_SETS[action_set])
         if action_repeat > 1 and not fast:
             env = RepeatAction(env, action_repeat)
         env = Grayscale(env)

@@ -1,0 +1,87 @@
+"""a3c.expert: it drives a whole lap from the game's state, and maps its command onto discrete actions."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import envs
+from a3c.expert import Expert, Settings
+from envs.car_racing import FastCarRacing
+from tests.conftest import ROOT
+
+
+def undrawn_env() -> FastCarRacing:
+    """Physics and reward only: the expert never looks at the pixels, and the reward never depends on them."""
+    env = FastCarRacing()
+    blank = np.zeros((96, 96, 3), dtype=np.uint8)
+    env._render = lambda mode: blank
+    return env
+
+
+def drive(seed: int, settings: Settings | None = None) -> tuple[float, int, bool]:
+    env, expert = undrawn_env(), Expert(settings or Settings())
+    env.reset(seed=seed)
+    expert.reset(env)
+    total = 0.0
+    for frame in range(1, 1001):
+        _, reward, terminated, truncated, _ = env.step(expert.command())
+        total += reward
+        if terminated or truncated:
+            break
+    return total, frame, env.unwrapped.tile_visited_count == len(env.unwrapped.track)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_it_visits_every_tile_within_the_time_limit(seed):
+    """A lap of every tile in n frames scores 1000 - 0.1 n: more than 900 only if it ends before frame 1000."""
+    total, frames, lap = drive(seed)
+    assert lap and frames < 1000
+    assert total == pytest.approx(1000 - 0.1 * frames, abs=0.5)
+
+
+def test_without_traction_control_or_braking_it_loses_the_road():
+    """The settings matter: with grip assumed unlimited it takes corners too fast and the lap fails."""
+    assert not drive(3, Settings(lateral_accel=1e6, braking=1e6, wheel_slip=1e6))[2]
+
+
+def test_its_command_maps_onto_the_nearest_discrete_action(monkeypatch):
+    actions = envs.ACTION_SETS["default"]  # accelerate, brake, left, right
+    expert = Expert()
+    # (0.1, 1): accelerate is 0.1 away, right sqrt(0.81 + 1) = 1.35; (0.2, 0): right is 0.8 away, accelerate
+    # sqrt(0.04 + 1) = 1.02; a steer beyond 0.5 is a full one whatever the gas; any brake is the brake
+    cases = {(0.8, 0.0, 0.0): 3, (-0.8, 1.0, 0.0): 2, (0.1, 1.0, 0.0): 0, (0.3, 0.0, 0.8): 1, (0.2, 0.0, 0.0): 3}
+    for command, index in cases.items():
+        monkeypatch.setattr(expert, "command", lambda c=command: np.array(c, dtype=np.float32))
+        assert expert.discrete(actions) == index, command
+
+
+def evaluate(*args):
+    cmd = [sys.executable, "-m", "a3c.evaluate", *args]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
+
+
+def test_evaluate_scores_the_expert_on_the_protocol(tmp_path):
+    out = tmp_path / "expert.json"
+    result = evaluate("--expert", "--episodes", "1", "--seed", "3", "--fast", "--json", str(out))
+    assert result.returncode == 0, result.stderr[-2000:]
+    score = json.loads(out.read_text())
+    assert score["policy"] == "expert continuous" and score["env_id"] == "FastCarRacing-v0"
+    assert score["returns"] == [pytest.approx(drive(3)[0], abs=1e-6)]  # the same drive, drawn or not
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["runs/reference/model.pt", "--expert"], "not both"),
+        ([], "a checkpoint is needed"),
+        (["--expert", "--random"], "--expert drives by itself"),
+    ],
+)
+def test_evaluate_refuses_an_expert_with_a_checkpoint_or_a_policy_option(args, message):
+    result = evaluate(*args)
+    assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr

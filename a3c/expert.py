@@ -9,8 +9,10 @@ are visited, and the car's pose, velocity and wheels. Every frame it
   braking at a_brake over the distance to it allows; it brakes above that speed and accelerates below it;
 - eases off the gas while a rear wheel spins faster than the ground under it (traction control): a spinning
   wheel has spent its grip on the road and has none left for the corner;
-- goes back for a tile it skipped: when the first unvisited tile lies a few tiles behind the car, it drives to
-  that tile slowly, then resumes.
+- with `back_for` > 0, goes back for a tile it skipped: when an unvisited tile lies a few tiles behind the car,
+  it drives to that tile slowly, then resumes. That is off by default: a skipped tile costs about 20 points
+  (the lap can no longer end early), and the way back, a U-turn on a road as narrow as the turning circle,
+  cost more than that in the tuning seeds (runs/EXPERIMENTS.md).
 
 `discrete(action_set)` maps its command onto a discrete action set, so that it can label states for a discrete
 learner. The settings were tuned by hand on seeds 1,000,000..1,000,019, the first 20 of the default test seeds;
@@ -48,7 +50,7 @@ class Settings:
     wheel_slip: float = 5.0
     """units/s a rear wheel's surface may outrun the ground before the gas is cut"""
     back_for: int = 0
-    """a skipped tile at most this many tiles behind the car is driven back to; farther ones are left"""
+    """a skipped tile at most this many tiles behind the car is driven back to; farther ones are left; 0: none"""
     back_speed: float = 8.0
     """speed on the way back to a skipped tile: slow enough that the turning circle fits inside the road"""
 

@@ -87,9 +87,9 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False, continuous=
 
 def expert_actor(kind: str, env, action_set):
     """obs -> action of a3c.expert, which reads the game's state and ignores the observation."""
-    from a3c.expert import Expert
+    from a3c.expert import DISCRETE, Expert
 
-    expert = Expert()
+    expert = Expert() if kind == "continuous" else Expert(DISCRETE)
 
     def act(obs):
         if expert.env is None or expert.track is not env.unwrapped.track:  # a new episode, a new track

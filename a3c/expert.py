@@ -15,7 +15,7 @@ are visited, and the car's pose, velocity and wheels. Every frame it
   cost more than that in the tuning seeds (runs/EXPERIMENTS.md).
 
 `discrete(action_set)` maps its command onto a discrete action set, so that it can label states for a discrete
-learner. The settings were tuned by hand on seeds 1,000,000..1,000,019, the first 20 of the default test seeds;
+learner (with the `DISCRETE` settings). The settings were tuned by hand on seeds 1,000,000..1,000,019, the first 20 of the default test seeds;
 runs/EXPERIMENTS.md also scores it on a disjoint block of 100.
 """
 
@@ -55,12 +55,18 @@ class Settings:
     """speed on the way back to a skipped tile: slow enough that the turning circle fits inside the road"""
 
 
+# For discrete(): a full steer held for an action repeat overshoots a near look-ahead point, so the discretised
+# expert aims farther ahead and steers more gently (tuned as Settings' defaults were, runs/EXPERIMENTS.md).
+DISCRETE = Settings(lookahead=20.0, steer_gain=1.0)
+
+
 class Expert:
     """Drives one env; call reset(env) after every env.reset()."""
 
     def __init__(self, settings: Settings = Settings()):
         self.s = settings
         self.env = self.track = None
+        self.steer_sum = 0.0
 
     def reset(self, env) -> None:
         self.env = env.unwrapped
@@ -75,6 +81,7 @@ class Expert:
         curvature = np.convolve(padded, np.ones(7) / 7, "valid")
         self.corner_speed = np.minimum(self.s.top_speed, np.sqrt(self.s.lateral_accel / np.maximum(curvature, 1e-9)))
         self.nearest = None
+        self.steer_sum = 0.0  # discrete(): the steering asked for and not yet given
 
     def _locate(self, position: np.ndarray) -> int:
         """The centre-line point nearest the car, searched near the last one (the track may pass close to
@@ -133,12 +140,18 @@ class Expert:
         return False
 
     def discrete(self, action_set) -> int:
-        """The index of action_set's action nearest this frame's command: brake if it brakes, else a full
-        steer if it steers by more than half, else the action whose (steer, gas) is closest."""
+        """The index of action_set's action for this step's command: brake if it brakes; otherwise the steering
+        is dithered (sigma-delta): the command's steer is added to a running sum, and a full left or right is
+        taken, and subtracted, whenever the sum reaches +-1/2, else the action whose (steer, gas) is closest. A
+        set with only full steers then steers as much on average as the command asked."""
         steer, gas, brake = self.command()
         actions = np.asarray(action_set, dtype=np.float64)
         if brake > 0:
+            self.steer_sum = 0.0
             return int(np.argmax(actions[:, 2]))
-        if abs(steer) > 0.5:
-            return int(np.argmax(actions[:, 0] * np.sign(steer) - 10 * actions[:, 2]))
-        return int(np.argmin(np.linalg.norm(actions[:, :2] - [steer, gas], axis=1) + 10 * actions[:, 2]))
+        self.steer_sum += steer
+        if abs(self.steer_sum) >= 0.5:
+            index = int(np.argmax(actions[:, 0] * np.sign(self.steer_sum) - 10 * actions[:, 2]))
+            self.steer_sum -= actions[index, 0]
+            return index
+        return int(np.argmin(np.linalg.norm(actions[:, :2] - [0.0, gas], axis=1) + 10 * actions[:, 2]))

@@ -51,13 +51,23 @@ def test_without_traction_control_or_braking_it_loses_the_road():
 
 def test_its_command_maps_onto_the_nearest_discrete_action(monkeypatch):
     actions = envs.ACTION_SETS["default"]  # accelerate, brake, left, right
-    expert = Expert()
-    # (0.1, 1): accelerate is 0.1 away, right sqrt(0.81 + 1) = 1.35; (0.2, 0): right is 0.8 away, accelerate
-    # sqrt(0.04 + 1) = 1.02; a steer beyond 0.5 is a full one whatever the gas; any brake is the brake
-    cases = {(0.8, 0.0, 0.0): 3, (-0.8, 1.0, 0.0): 2, (0.1, 1.0, 0.0): 0, (0.3, 0.0, 0.8): 1, (0.2, 0.0, 0.0): 3}
+    # from a fresh start: a steer of half or more is a full one whatever the gas; any brake is the brake; a
+    # smaller steer waits (the nearest of the set to (0, gas) goes, the first on a tie)
+    cases = {(0.8, 0.0, 0.0): 3, (-0.8, 1.0, 0.0): 2, (0.1, 1.0, 0.0): 0, (0.3, 0.0, 0.8): 1, (0.2, 0.0, 0.0): 0}
     for command, index in cases.items():
+        expert = Expert()
         monkeypatch.setattr(expert, "command", lambda c=command: np.array(c, dtype=np.float32))
         assert expert.discrete(actions) == index, command
+
+
+def test_a_partial_steer_is_dithered_into_full_ones(monkeypatch):
+    """A steer of 0.3 every step: the running sum goes 0.3 (wait), 0.6 (right, -0.4), -0.1, 0.2, 0.5 (right,
+    -0.5), -0.2: two full rights in six steps, 0.33 of a steer on average."""
+    expert = Expert()
+    monkeypatch.setattr(expert, "command", lambda: np.array([0.3, 1.0, 0.0], dtype=np.float32))
+    chosen = [expert.discrete(envs.ACTION_SETS["default"]) for _ in range(6)]
+    assert chosen == [0, 3, 0, 0, 3, 0]
+    assert expert.steer_sum == pytest.approx(-0.2)
 
 
 def evaluate(*args):

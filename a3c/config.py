@@ -42,6 +42,12 @@ class Config:
     resume: str = ""
     """a run folder to continue from its checkpoints/last.pt and config.json; options given with it override
     the saved ones (not those that shape the network)"""
+    init_from: str = ""
+    """a checkpoint whose network weights start this new run: a new run folder, a new optimizer, frames from 0
+    (not a resume); its network options must be this run's"""
+    freeze: Literal["none", "conv"] = "none"
+    """conv: the convolutional torso keeps --init-from's weights, bit for bit, for the whole run; the workers
+    compute no gradient for it and rank 0's optimizer does not hold it; none: every weight trains"""
     seed: int = 1
     """base seed; rank r's env and torch seeds are drawn from (seed, r, resume frame) into [2**31, 2**32),
     apart from every test seed (a3c.evaluate takes seeds below 2**31)"""
@@ -214,6 +220,10 @@ class Config:
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
+        if self.freeze != "none" and not self.init_from:
+            raise ConfigError(f"--freeze {self.freeze} keeps --init-from's weights; give --init-from CHECKPOINT")
+        if self.freeze != "none" and self.torso == "separate":
+            raise ConfigError("--freeze conv needs --torso shared (the separate critic torso is not frozen)")
         if self.envs_per_worker > MAX_ENVS_PER_WORKER:
             raise ConfigError(f"--envs-per-worker must be at most {MAX_ENVS_PER_WORKER}, got {self.envs_per_worker}")
         if not 0 <= self.lr_return_start < LAP_RETURN:
@@ -290,6 +300,8 @@ PREDATED = {
     "lr_return_start": 0.0,
     "lr_return_floor": 0.1,
     "envs_per_worker": 1,
+    "init_from": "",
+    "freeze": "none",
 }
 
 
@@ -374,6 +386,8 @@ def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:
     for name, value in given.items():
         if name in ("resume", "run_dir") or getattr(saved, name) == value:
             continue
+        if name in ("init_from", "freeze"):
+            raise ConfigError(f"{flag(name)} cannot change on --resume: the run started with {getattr(saved, name)!r}")
         if name in NETWORK_OPTIONS:
             raise ConfigError(
                 f"{flag(name)} cannot change on --resume: the checkpoint's network was built with "

@@ -24,7 +24,7 @@ from a3c import checkpoint, comm
 from a3c.config import Config
 from a3c.counters import TAGS, Counters, PhaseClock
 from a3c.guard import BEST, ROLL_BACK, Guard
-from a3c.model import build_model, flatten_parameters, num_parameters
+from a3c.model import build_model, flatten_parameters, frozen_size, num_parameters
 from a3c.modes import Modes
 from a3c.monitor import Monitor
 from a3c.optim import learning_rate, make_optimizer
@@ -42,7 +42,12 @@ class Master(Modes):
         self.params, self.grads = np.empty(n, np.float32), np.zeros(n, np.float32)
         flatten_parameters(self.model, self.params, self.grads)
         self.flat = torch.from_numpy(self.params)
-        self.optimizer = make_optimizer(cfg, [self.flat])
+        if cfg.init_from and resume is None:
+            self.model.load_state_dict(checkpoint.load(Path(cfg.init_from))["model"])
+        # --freeze: the leading elements (the conv torso) are never stepped, so the optimizer holds only the rest
+        self.frozen = frozen_size(self.model, cfg.freeze)
+        self.trainable = self.flat[self.frozen :]
+        self.optimizer = make_optimizer(cfg, [self.trainable])
         self.links = [comm.WorkerLink(world, rank, n) for rank in range(1, world.size)]
         self.link_grads = [torch.from_numpy(link.inbox.payload) for link in self.links]
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average
@@ -221,7 +226,7 @@ class Master(Modes):
                     "perf/master_busy": (self.busy - busy0) / max(wall - wall0, 1e-9),
                     "health/rollbacks": self.guard.rollbacks,
                     # elements whose step --update-clip bounded, per update, as a fraction of the network
-                    "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.flat.numel(),
+                    "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.trainable.numel(),
                 })  # fmt: skip
                 self.marks = (cpu, wall, self.busy, c.updates)
                 lr = learning_rate(cfg, c.frames, self.guard.best_return)

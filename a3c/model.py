@@ -171,5 +171,22 @@ def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray)
     flat_g.zero_()
 
 
+def frozen_size(model: ActorCritic, freeze: str) -> int:
+    """How many leading elements of the flat parameter vector --freeze keeps fixed: the conv torso's, which
+    comes first in the parameter order (so rank 0's optimizer can hold the rest as one slice)."""
+    if freeze == "none":
+        return 0
+    torso = list(model.torso.parameters())
+    assert all(a is b for a, b in zip(torso, model.parameters())), "the torso must lead the parameter order"
+    return sum(p.numel() for p in torso)
+
+
+def freeze_layers(model: ActorCritic, freeze: str) -> None:
+    """Stop autograd at the frozen layers, so a worker's backward pass skips them; their gradient stays 0."""
+    if freeze == "conv":
+        for p in model.torso.parameters():
+            p.requires_grad_(False)
+
+
 def num_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())

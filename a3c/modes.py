@@ -38,7 +38,7 @@ class Modes:
         return False
 
     def update(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
-        self.flat.grad = grad  # a view of the receive buffer: no copy
+        self.trainable.grad = grad[self.frozen :]  # a view of the receive buffer: no copy
         set_lr(self.optimizer, learning_rate(self.cfg, self.counters.frames, self.guard.best_return) * lr_scale)
         with self.phases("step"):
             self.optimizer.step()

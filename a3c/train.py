@@ -25,10 +25,39 @@ def fail(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
+def checked_checkpoint(path, cfg, option: str, against: str) -> dict:
+    """The checkpoint at path, refused in one line (ConfigError naming `option`) if it cannot be read or holds
+    a network other than the one cfg builds; `against` names where cfg's value comes from, with its verb."""
+    import envs
+    from a3c.checkpoint import CheckpointError, load_model
+
+    try:
+        saved, _, state = load_model(path)  # also proves the weights fit the network they claim
+    except CheckpointError as e:
+        raise ConfigError(f"{option}: {e}") from None
+    for name in config.NETWORK_OPTIONS:
+        if getattr(saved, name) != getattr(cfg, name):
+            raise ConfigError(
+                f"{option}: {path} holds a network with {config.flag(name)} {getattr(saved, name)}, "
+                f"{against} {getattr(cfg, name)}"
+            )
+    obs_shape, n_actions = envs.spaces(cfg)
+    if tuple(state["obs_shape"]) != tuple(obs_shape) or int(state["n_actions"]) != n_actions:
+        raise ConfigError(
+            f"{option}: {path} is for observations {tuple(state['obs_shape'])} and {state['n_actions']} actions, "
+            f"this run's config gives {tuple(obs_shape)} and {n_actions}"
+        )
+    return state
+
+
 def prepare(argv: list[str], world_size: int):
     """Rank 0's checks before any worker starts: (config, checkpoint state or None, changes on resume)."""
     cfg = config.parse_args(argv)
     if not cfg.resume:
+        if cfg.init_from:
+            from pathlib import Path
+
+            checked_checkpoint(Path(cfg.init_from), cfg, "--init-from", "this run's options give")
         run_dir = cfg.resolved_run_dir()
         config.check_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -41,27 +70,10 @@ def prepare(argv: list[str], world_size: int):
         return cfg, None, {}
     from pathlib import Path
 
-    import envs
-    from a3c.checkpoint import CheckpointError, load_model
-
     cfg, changes = config.resumed_config(Path(cfg.resume), config.given_options(argv))
-    path = Path(cfg.resume) / "checkpoints" / "last.pt"
-    try:
-        saved, _, state = load_model(path)  # also proves the weights fit the network they claim
-    except CheckpointError as e:
-        raise ConfigError(f"--resume: {e}") from None
-    for name in config.NETWORK_OPTIONS:
-        if getattr(saved, name) != getattr(cfg, name):
-            raise ConfigError(
-                f"--resume: {path} holds a network with {config.flag(name)} {getattr(saved, name)}, "
-                f"the run's config.json says {getattr(cfg, name)}"
-            )
-    obs_shape, n_actions = envs.spaces(cfg)
-    if tuple(state["obs_shape"]) != tuple(obs_shape) or int(state["n_actions"]) != n_actions:
-        raise ConfigError(
-            f"--resume: {path} is for observations {tuple(state['obs_shape'])} and {state['n_actions']} actions, "
-            f"this run's config gives {tuple(obs_shape)} and {n_actions}"
-        )
+    state = checked_checkpoint(
+        Path(cfg.resume) / "checkpoints" / "last.pt", cfg, "--resume", "the run's config.json says"
+    )
     config.write_config(cfg, Path(cfg.run_dir), world_size, resumed_at=int(state["frames"]), changes=changes)
     return cfg, state, changes
 

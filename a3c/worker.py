@@ -25,7 +25,15 @@ from a3c.loss import (
     anchor_weight,
     nstep_returns,
 )
-from a3c.model import build_model, flatten_parameters, hidden_layers, num_parameters, sample_action, units_fired
+from a3c.model import (
+    build_model,
+    flatten_parameters,
+    freeze_layers,
+    hidden_layers,
+    num_parameters,
+    sample_action,
+    units_fired,
+)
 from a3c.shutdown import StopRequest
 
 
@@ -88,6 +96,7 @@ class Rollout:
         self.env.action_space.seed(self.seed)
         n_actions = envs.action_count(self.env.action_space)
         self.model = build_model(cfg, self.obs[0].shape, n_actions)
+        freeze_layers(self.model, cfg.freeze)
         n = num_parameters(self.model)
         self.grad_msg = comm.GradientMessage(n)
         self.params_msg = comm.ParamsMessage(n)

@@ -107,3 +107,34 @@ def test_a_worker_with_several_envs_sends_one_gradient_for_all(mpirun, tmp_path)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["frames"] >= 3300 and summary["episodes"] >= 3
     assert summary["frames"] / summary["gradients"] > 200
+
+
+def test_a_run_started_from_a_network_keeps_its_frozen_torso(mpirun, tmp_path):
+    """--init-from the shipped model with --freeze conv: a new run (frames from 0, its own config.json) whose
+    torso is still the model's, bit for bit, at the end, while the layers after it have trained."""
+    from a3c.checkpoint import load
+
+    model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
+    run_dir = tmp_path / "run"
+    args = f"--total-frames 1200 --run-dir {run_dir} --init-from {model} --freeze conv --seed 3".split()
+    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    start, end = load(model)["model"], load(run_dir / "checkpoints" / "last.pt")
+    assert 1200 <= end["frames"] < 10_000  # counted from 0, not from the model's 4.5 M
+    torso = [k for k in start if k.startswith("torso.")]
+    assert torso and all(torch.equal(start[k], end["model"][k]) for k in torso)
+    assert not torch.equal(start["dense.0.weight"], end["model"]["dense.0.weight"])
+    assert json.loads((run_dir / "config.json").read_text())["config"]["init_from"] == str(model)
+
+
+def test_init_from_refuses_what_cannot_start_the_run_in_one_line(mpirun, tmp_path):
+    model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
+    for args, message in [
+        (["--init-from", str(tmp_path / "nowhere.pt")], "--init-from"),
+        (["--init-from", str(model), "--hidden-size", "128"], "holds a network with --hidden-size 256"),
+        (["--freeze", "conv"], "give --init-from CHECKPOINT"),
+    ]:
+        run_dir = tmp_path / f"run{len(args)}{len(message)}"
+        result = mpirun(2, "-m", "a3c.train", "--run-dir", str(run_dir), *args, timeout=120)
+        assert result.returncode == 2 and message in result.stderr, (args, result.stderr[-2000:])
+        assert "Traceback" not in result.stderr and not (run_dir / "config.json").exists()

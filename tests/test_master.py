@@ -174,3 +174,28 @@ def test_rank0s_cpu_per_gradient_is_broken_down_into_parts_that_add_up(tmp_path)
     total = 1000 * (time.process_time() - m.cpu_start) / 3
     assert sum(parts.values()) == pytest.approx(total, rel=0.05)
     m.monitor.close()
+
+
+def test_init_from_starts_from_the_weights_and_freeze_leaves_the_torso_alone(tmp_path):
+    """A new run from another's weights: frames and optimizer start afresh. With --freeze conv, rank 0's
+    optimizer holds only the layers after the torso, and a step moves those and leaves the torso's bits."""
+    source = master(tmp_path / "source", seed=5)
+    source.counters.frames = 12_345
+    gradient(source, 0, [0.3, -0.1])
+    source.update(torch.from_numpy(source.links[0].inbox.payload))
+    assert source.save("last.pt")
+    path = tmp_path / "source" / "checkpoints" / "last.pt"
+
+    m = master(tmp_path / "new", seed=9, init_from=str(path), freeze="conv")
+    assert np.array_equal(m.params, source.params) and m.counters.frames == 0
+    torso = sum(p.numel() for p in m.model.torso.parameters())
+    assert m.frozen == torso and m.trainable.numel() == m.params.size - torso
+    assert m.optimizer.param_groups[0]["params"][0] is m.trainable  # nothing of the torso in the optimizer
+    before = m.params.copy()
+    gradient(m, 0, [1.0, -2.0])
+    m.update(torch.from_numpy(m.links[0].inbox.payload))
+    assert np.array_equal(m.params[:torso], before[:torso])
+    assert not np.any(m.params[torso:] == before[torso:])  # every weight after the torso moved
+
+    plain = master(tmp_path / "plain", seed=9, init_from=str(path))
+    assert plain.frozen == 0 and plain.trainable.numel() == plain.params.size

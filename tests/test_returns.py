@@ -132,3 +132,13 @@ def test_the_envs_of_a_worker_start_from_different_seeds(monkeypatch):
     seeds = {worker_seed(7, 1, env=j) for j in range(4)} | {worker_seed(7, 2)}
     assert len(seeds) == 5
     assert worker_seed(7, 1, env=0) == worker_seed(7, 1)  # one env per worker keeps the seeds it always had
+
+
+def test_a_frozen_torso_gets_no_gradient_from_a_worker(monkeypatch):
+    """--freeze conv: the worker's backward pass stops at the torso, so its part of the gradient sent is 0 and
+    the layers after it still get theirs."""
+    rollout = scripted_rollout(monkeypatch, length=100, ending="running", init_from="some.pt", freeze="conv")
+    rollout.gradient(rollout.collect()[0])
+    torso = sum(p.numel() for p in rollout.model.torso.parameters())
+    assert not rollout.grad_msg.payload[:torso].any()
+    assert rollout.grad_msg.payload[torso:].any()

@@ -151,7 +151,7 @@ class Rollout:
             for j in running:
                 obs[j, t] = self.obs[j]
             with torch.no_grad():
-                logits, _ = self.model(torch.from_numpy(obs[running, t] if count > 1 else obs[0, t : t + 1]))
+                logits, _ = self.model(torch.from_numpy(obs[running, t]))
                 action = sample_action(logits, cfg.policy)
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
                 action = (action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action).numpy()
@@ -190,11 +190,11 @@ class Rollout:
         """Fill grad_msg.payload with the clipped gradient of the A3C loss over every segment's steps; return
         the loss terms."""
         cfg = self.cfg
-        obs = segments[0].obs if len(segments) == 1 else np.concatenate([s.obs for s in segments])
-        # rows that are a step (not a segment's bootstrap state), and the bootstrap rows
+        obs = np.concatenate([s.obs for s in segments])
+        # the bootstrap rows (each segment's last), and the rows that are a step
         last = np.cumsum([len(s.obs) for s in segments]) - 1
-        steps = np.ones(len(obs), dtype=bool)
-        steps[last] = False
+        is_step = np.ones(len(obs), dtype=bool)
+        is_step[last] = False
         self.dormant.recording = True
         try:
             logits, values = self.model(torch.from_numpy(obs))
@@ -205,10 +205,10 @@ class Rollout:
         returns = np.concatenate([
             nstep_returns(s.rewards, 0.0 if s.terminated else float(v), cfg.gamma) for s, v in zip(segments, after)
         ])  # fmt: skip
-        keep = torch.from_numpy(steps)
-        step_logits, step_values = (logits[:-1], values[:-1]) if len(segments) == 1 else (logits[keep], values[keep])
+        keep = torch.from_numpy(is_step)
+        step_logits, step_values = logits[keep], values[keep]
         advantages = returns - step_values.detach().numpy()
-        actions = segments[0].actions if len(segments) == 1 else np.concatenate([s.actions for s in segments])
+        actions = np.concatenate([s.actions for s in segments])
         floored = self.advantage_scale.update(advantages)
         scale = floored if cfg.advantage_norm == "running" else 1.0
         entropy_coef = self.entropy_weight.weight if self.entropy_weight else cfg.entropy_coef
@@ -228,7 +228,7 @@ class Rollout:
             self.entropy_weight.update(float(entropy))
         kl, kl_weight = 0.0, 0.0
         if self.anchor:
-            kl_term = anchor_kl(step_logits, self.anchor.logits(torch.from_numpy(obs[steps])), cfg.policy)
+            kl_term = anchor_kl(step_logits, self.anchor.logits(torch.from_numpy(obs[is_step])), cfg.policy)
             kl_weight = anchor_weight(cfg.anchor_coef, self.advantage_scale.rms, scale)
             loss = loss + kl_weight * anchor_penalty(kl_term, cfg.anchor_slack)
             kl = float(kl_term.detach())

@@ -225,8 +225,8 @@ class FastCarRacing(CarRacing):
             self._sentinel = self._flipped.map_rgb(_SENTINEL)
             self._mark_above_band()
         self.surf = self._canvas
-        self._render_road(zoom, trans, angle)
-        rotation = _rotation(angle)
+        rotation = _rotation(angle)  # one for the road and the car
+        self._draw_road(zoom, trans, angle, rotation)
         if rotation is None:
             self.car.draw(self.surf, zoom, trans, angle, False)
         else:
@@ -285,10 +285,14 @@ class FastCarRacing(CarRacing):
         return self._texts[score]
 
     def _render_road(self, zoom, translation, angle):
-        rotation = _rotation(angle)
+        self._draw_road(zoom, translation, angle, _rotation(angle))
+
+    def _draw_road(self, zoom, translation, angle, rotation) -> None:
+        """Stock's _render_road for a rotation (cos, sin) from `_rotation`, or stock's own where that is None."""
         if rotation is None:
             self.surf.fill((0, 0, 0))  # a reused surface must start as black as stock's fresh one
-            return super()._render_road(zoom, translation, angle)
+            super()._render_road(zoom, translation, angle)
+            return
         if _field_covers_window(zoom, translation, angle):
             # The background polygon covers every pixel and its outline lies off screen: a fill is the same.
             self._draw_visible(zoom, translation, rotation, background=self.bg_color)

@@ -40,13 +40,16 @@ G_DORMANT = G_INTS + 6  # the worker's fraction of hidden units that have stoppe
 G_ENTROPY_COEF = G_INTS + 7  # the entropy weight the rollout's loss used (adapted with --entropy-target)
 G_ANCHOR_KL = G_INTS + 8  # KL(anchor || policy) on the rollout's states (0 without --anchor-coef)
 G_ANCHOR_WEIGHT = G_INTS + 9  # the weight the KL had in the rollout's loss (loss.anchor_weight)
-G_STATS = slice(G_POLICY_LOSS, G_ANCHOR_WEIGHT + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
-G_EP_RETURN = G_INTS + 10
+# --kl-limit: the KL that rank 0's step with the clipped gradient was predicted to cause, and the factor the
+# gradient was then scaled by (0 and 1 without it)
+G_KL_PREDICTED, G_KL_SCALE = G_INTS + 10, G_INTS + 11
+G_STATS = slice(G_POLICY_LOSS, G_KL_SCALE + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
+G_EP_RETURN = G_INTS + 12
 GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 
-# Params header: int32 slots.
-P_VERSION, P_COMMAND = 0, 1
-PARAMS_HEADER = 2
+# Params header: int32 slots, then the lr rank 0 steps with now (float32; --kl-limit predicts the step with it).
+P_VERSION, P_COMMAND, P_LR = 0, 1, 2
+PARAMS_HEADER = 3
 CMD_TRAIN, CMD_STOP = 0, 1
 # G_STATUS: a gradient, or a worker whose env keeps failing (no gradient; it waits to be told to stop)
 STATUS_OK, STATUS_FAILED = 0, 1
@@ -86,6 +89,8 @@ class GradientMessage(Message):
         entropy_coef=0.0,
         anchor_kl=0.0,
         anchor_weight=0.0,
+        kl_predicted=0.0,
+        kl_scale=1.0,
         episodes=(),
         env_restarts=0,
     ):
@@ -95,7 +100,7 @@ class GradientMessage(Message):
         self.ints[[G_STATUS, G_ENV_RESTARTS]] = STATUS_OK, env_restarts
         stats = (
             policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef, anchor_kl,
-            anchor_weight,
+            anchor_weight, kl_predicted, kl_scale,
         )  # fmt: skip
         self.header[G_STATS] = stats
         for i, (ret, length) in enumerate(episodes):
@@ -124,10 +129,12 @@ class WorkerLink:
     def listen(self) -> MPI.Request:
         return self.world.Irecv(self.inbox.buf, source=self.rank, tag=TAG_GRAD)
 
-    def reply(self, version: int, command: int, params: np.ndarray, poll: float, give_up=None) -> None:
-        """Send `params`, tagged with their version, once the previous send is done with the buffer."""
+    def reply(self, version: int, command: int, params: np.ndarray, poll: float, give_up=None, lr: float = 0.0) -> None:
+        """Send `params`, tagged with their version and the current lr, once the previous send is done with the
+        buffer."""
         wait(self.sending, poll, give_up=give_up)
         self.outbox.ints[P_VERSION], self.outbox.ints[P_COMMAND] = version, command
+        self.outbox.header[P_LR] = lr
         self.outbox.payload[:] = params
         self.sending = self.world.Isend(self.outbox.buf, dest=self.rank, tag=TAG_PARAMS)
 

@@ -96,6 +96,11 @@ class Config:
     """nats: the anchor pulls only on a rollout whose mean KL from it exceeds this, and then on the excess, so
     the policy moves freely within this distance of where it has been (a trust region's radius); 0: it always
     pulls"""
+    kl_limit: float = 0.0
+    """nats; > 0: a trust region on each update. The worker predicts the step rank 0's RMSProp will take with
+    its gradient, measures the mean KL divergence that step moves the policy by on the rollout's own states,
+    and scales the gradient down until that is within this (a3c/trust.py); 0: every gradient is sent as
+    clipped"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
     advantage_clip: float = 0.0
@@ -216,7 +221,7 @@ class Config:
                 raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
         for name in (
             "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
-            "delay_compensation", "anchor_coef", "anchor_slack", "value_huber", "advantage_clip",
+            "delay_compensation", "anchor_coef", "anchor_slack", "value_huber", "advantage_clip", "kl_limit",
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
@@ -242,6 +247,8 @@ class Config:
                     raise ConfigError(f"{flag(name)} shapes the anchor's pull, which is off: give --anchor-coef too")
         if self.update_clip and self.optimizer != "rmsprop":
             raise ConfigError(f"--update-clip bounds RMSProp's step; it does nothing with --optimizer {self.optimizer}")
+        if self.kl_limit and self.optimizer != "rmsprop":
+            raise ConfigError(f"--kl-limit predicts RMSProp's step; it cannot with --optimizer {self.optimizer}")
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.max_lag < 0:
@@ -302,6 +309,7 @@ PREDATED = {
     "envs_per_worker": 1,
     "init_from": "",
     "freeze": "none",
+    "kl_limit": 0.0,
 }
 
 

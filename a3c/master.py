@@ -94,7 +94,9 @@ class Master(Modes):
     def reply(self, i: int, command: int) -> None:
         """Send the current parameters to worker i, tagged with their version."""
         with self.phases("reply"):
-            self.links[i].reply(self.counters.updates, command, self.params, self.cfg.poll_interval, self.past_deadline)
+            lr = learning_rate(self.cfg, self.counters.frames, self.guard.best_return)
+            link = self.links[i]
+            link.reply(self.counters.updates, command, self.params, self.cfg.poll_interval, self.past_deadline, lr)
 
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         """Count a gradient's frames and episodes, and act on the guard's verdict on the moving average."""

@@ -24,6 +24,8 @@ UPDATE_TAGS = (
     "losses/entropy_coef",
     "losses/anchor_kl",
     "losses/anchor_weight",
+    "losses/kl_predicted",
+    "losses/kl_scale",
 )
 
 
@@ -88,6 +90,11 @@ class Monitor:
             for tag, value in zip(UPDATE_TAGS, columns.mean(axis=0)):
                 w.add_scalar(tag, value, frame)
             w.add_histogram("losses/grad_norm_hist", columns[:, 3], frame)
+            if self.cfg.kl_limit:
+                # a spike of one update is what the bound is for: the interval's mean would hide it
+                w.add_scalar(
+                    "losses/kl_predicted_max", float(columns[:, UPDATE_TAGS.index("losses/kl_predicted")].max()), frame
+                )
             w.add_scalar("policy/lag_mean", float(np.mean(self.lags)), frame)
             w.add_scalar("policy/lag_max", float(np.max(self.lags)), frame)
             # integer bins, so each bar is one lag value

@@ -35,6 +35,7 @@ from a3c.model import (
     units_fired,
 )
 from a3c.shutdown import StopRequest
+from a3c.trust import StepPredictor
 
 
 class DormantUnits:
@@ -82,6 +83,23 @@ class Segment(NamedTuple):
     terminated: bool
 
 
+class Stats(NamedTuple):
+    """One rollout's statistics, in the gradient header's order (comm.G_STATS, monitor.UPDATE_TAGS)."""
+
+    policy_loss: float
+    value_loss: float
+    entropy: float
+    grad_norm: float  # before the clip
+    advantage_rms: float
+    loss_scale: float
+    dormant: float
+    entropy_coef: float
+    anchor_kl: float
+    anchor_weight: float
+    kl_predicted: float
+    kl_scale: float
+
+
 class Rollout:
     """One worker's envs, model and message buffers."""
 
@@ -108,6 +126,8 @@ class Rollout:
         self.dormant = DormantUnits(self.model)
         self.entropy_weight = EntropyWeight(cfg.entropy_coef, cfg.entropy_target) if cfg.entropy_target else None
         self.anchor = PolicyAnchor(cfg, self.obs[0].shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
+        self.trust = StepPredictor(cfg, self.obs[0].shape, n_actions) if cfg.kl_limit else None
+        self.lr = 0.0  # rank 0's lr, as the last parameters received were tagged with
 
     @property
     def env(self):
@@ -124,6 +144,7 @@ class Rollout:
 
     def received(self, version: int) -> None:
         """New parameters have landed in params_msg."""
+        self.lr = float(self.params_msg.header[comm.P_LR])
         if self.anchor:
             self.anchor.follow(self.params_msg.payload, version)
 
@@ -186,7 +207,7 @@ class Rollout:
             segments.append(Segment(obs[j, : n + 1], actions[j, :n], rewards[j, :n] * cfg.reward_scale, terminated[j]))
         return segments, frames, episodes
 
-    def gradient(self, segments: list[Segment]):
+    def gradient(self, segments: list[Segment]) -> Stats:
         """Fill grad_msg.payload with the clipped gradient of the A3C loss over every segment's steps; return
         the loss terms."""
         cfg = self.cfg
@@ -235,8 +256,13 @@ class Rollout:
         self.grad_msg.payload[:] = 0.0
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+        kl_predicted, kl_scale = 0.0, 1.0
+        if self.trust:
+            params, grad = torch.from_numpy(self.params_msg.payload), torch.from_numpy(self.grad_msg.payload)
+            states = torch.from_numpy(obs[is_step])
+            kl_predicted, kl_scale = self.trust.bound(params, grad, self.lr, states, step_logits)
         rms = float(np.sqrt(np.mean(advantages**2)))
-        return (
+        return Stats(
             float(policy_loss),
             float(value_loss),
             float(entropy),
@@ -247,6 +273,8 @@ class Rollout:
             entropy_coef,
             kl,
             kl_weight,
+            kl_predicted,
+            kl_scale,
         )
 
 

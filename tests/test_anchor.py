@@ -96,7 +96,7 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     assert np.array_equal(plain_actions, data[0].actions)
     plain_stats = plain.gradient(data)
     stats = anchored.gradient(data)
-    assert plain_stats[-2] == 0.0 and stats[-2] == pytest.approx(0.0, abs=1e-7)  # the KL
+    assert plain_stats.anchor_kl == 0.0 and stats.anchor_kl == pytest.approx(0.0, abs=1e-7)  # the KL
     np.testing.assert_allclose(anchored.grad_msg.payload, plain.grad_msg.payload, rtol=1e-5, atol=1e-7)
 
     # the policy head starts near 0 (uniform), so move every weight, not just scale them
@@ -105,7 +105,7 @@ def test_a_worker_with_an_anchor_at_its_own_weights_sends_the_plain_gradient(mon
     anchored.anchor.follow(elsewhere, version=10_000)  # 10,000 updates at a horizon of 100: all the way there
     np.testing.assert_allclose(anchored.anchor.weights, elsewhere, rtol=1e-6)
     stats = anchored.gradient(data)
-    assert stats[-2] > 0
+    assert stats.anchor_kl > 0
     assert not np.allclose(anchored.grad_msg.payload, plain.grad_msg.payload, rtol=1e-5, atol=1e-7)
 
 
@@ -124,8 +124,8 @@ def test_the_anchor_weight_follows_the_advantages_scale(monkeypatch):
         rollout = scripted_rollout(monkeypatch, length=100, ending="running", anchor_coef=0.5, advantage_norm=norm)
         rollout.received(version=0)
         stats = rollout.gradient(rollout.collect()[0])
-        assert stats[4] == pytest.approx(4.120381, rel=1e-6)  # the rollout's own advantage RMS
-        assert stats[-1] == pytest.approx(expected, rel=1e-6)
+        assert stats.advantage_rms == pytest.approx(4.120381, rel=1e-6)  # the rollout's own advantage RMS
+        assert stats.anchor_weight == pytest.approx(expected, rel=1e-6)
 
 
 def test_the_slack_lets_the_policy_move_freely_within_it():

@@ -336,17 +336,32 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser(prog: str = "a3c.train", defaults: bool = True) -> argparse.ArgumentParser:
     """The CLI, one flag per Config field; without defaults, parsing returns only the options given."""
+    parser = new_parser(
+        prog, "A3C on CarRacing over MPI. Rank 0 applies gradients; ranks 1..N-1 are workers.", defaults
+    )
+    add_fields(parser, Config, defaults=defaults)
+    return parser
+
+
+def new_parser(prog: str, description: str, defaults: bool = True) -> argparse.ArgumentParser:
     parser = _Parser(
         prog=prog,
-        description="A3C on CarRacing over MPI. Rank 0 applies gradients; ranks 1..N-1 are workers.",
+        description=description,
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         argument_default=None if defaults else argparse.SUPPRESS,
     )
     # So that `--lr -1e-3` reads as a negative number (and is refused as such), not as an unknown option.
     parser._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
-    docs = field_docs()
-    hints = typing.get_type_hints(Config)
-    for f in dataclasses.fields(Config):
+    return parser
+
+
+def add_fields(parser: argparse.ArgumentParser, cls, names=None, defaults: bool = True) -> None:
+    """One flag per field of the dataclass cls (or of those in `names`), its help the field's docstring."""
+    docs = field_docs(cls)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if names is not None and f.name not in names:
+            continue
         hint = hints[f.name]
         kwargs: dict = {"help": docs[f.name], "dest": f.name}
         if defaults:
@@ -356,9 +371,8 @@ def build_parser(prog: str = "a3c.train", defaults: bool = True) -> argparse.Arg
             kwargs["type"] = str
         else:
             kwargs["type"] = hint
-        old = [flag(o) for o, now in RENAMED.items() if now == f.name]
+        old = [flag(o) for o, now in RENAMED.items() if now == f.name] if cls is Config else []
         parser.add_argument(flag(f.name), *old, **kwargs)
-    return parser
 
 
 def parse_args(argv: list[str] | None = None) -> Config:

@@ -78,7 +78,7 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
     from a3c.config import worker_seed
     from a3c.dagger import EpisodeMessage, targets
     from a3c.expert import DISCRETE, Expert
-    from a3c.model import build_model, flatten_parameters, num_parameters
+    from a3c.model import build_model, flatten_parameters, num_parameters, sample_action
 
     env = envs.make_env_from_config(cfg)()
     action_set = envs.ACTION_SETS[cfg.action_set]
@@ -90,6 +90,7 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
     model.requires_grad_(False)
     out = EpisodeMessage(env.observation_space.shape, cfg.action_repeat)
     expert, rng = Expert(DISCRETE), np.random.default_rng(worker_seed(cfg.seed, world.rank))
+    torch.manual_seed(worker_seed(cfg.seed, world.rank))  # the learner's samples
     driven, poll = 0, cfg.poll_interval
 
     def give_up():
@@ -112,7 +113,8 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
                     action, from_expert = label, from_expert + 1
                 else:
                     with torch.no_grad():
-                        action = int(model(torch.from_numpy(obs[None]))[0].argmax())
+                        logits = model(torch.from_numpy(obs[None]))[0]
+                    action = int(sample_action(logits) if options.learner == "sample" else logits.argmax())
                 observations.append(obs)
                 labels.append(label)
                 obs, reward, terminated, truncated, info = env.step(action)

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train A3C on every core: ./mpirun.sh [-n NPROCS] [--hostfile FILE] [--max-restarts K] [--transport auto|tcp]
-# [training options...] (--help lists the training options). --max-restarts K relaunches a run that crashed with
+# [training options...] (--help lists the training options). With --pretrain it runs a3c.pretrain instead
+# (behaviour cloning and DAgger from a3c.expert; --pretrain --help lists its options). --max-restarts K relaunches a run that crashed with
 # --resume, K times. --transport tcp sends every message between ranks over TCP, as between hosts (on one host,
 # over loopback); auto leaves the choice to Open MPI (shared memory within a host, TCP between hosts).
 #
@@ -79,7 +80,7 @@ forward_stop() {
 }
 
 main() {
-    local nprocs="" hostfile="" max_restarts=0 transport=auto args=()
+    local nprocs="" hostfile="" max_restarts=0 transport=auto args=() module=a3c.train
     while [ $# -gt 0 ]; do
         case "$1" in
             -n|-np) [ $# -ge 2 ] || { echo "mpirun.sh: error: $1 needs a number" >&2; exit 2; }
@@ -90,6 +91,7 @@ main() {
                             max_restarts="$2"; shift 2 ;;
             --transport) [ $# -ge 2 ] || { echo "mpirun.sh: error: --transport needs auto or tcp" >&2; exit 2; }
                          transport="$2"; shift 2 ;;
+            --pretrain) module=a3c.pretrain; shift ;;
             *) args+=("$1"); shift ;;
         esac
     done
@@ -105,6 +107,10 @@ main() {
         echo "mpirun.sh: error: --transport must be auto or tcp, got '$transport'" >&2
         exit 2
     fi
+    if [ "$module" = a3c.pretrain ] && [ "$max_restarts" != 0 ]; then
+        echo "mpirun.sh: error: --max-restarts needs a run to resume, and --pretrain does not resume" >&2
+        exit 2
+    fi
     if [ -n "$hostfile" ] && ! [ -r "$hostfile" ]; then
         echo "mpirun.sh: error: --hostfile $hostfile is not a readable file" >&2
         exit 2
@@ -114,13 +120,17 @@ main() {
     py="$(a3c_python)"
     for a in "${args[@]+"${args[@]}"}"; do
         if [ "$a" = -h ] || [ "$a" = --help ]; then
-            exec "$py" -m a3c.train --help
+            exec "$py" -m "$module" --help
         fi
     done
     # Check the options before any rank starts: a bad value gets one line, not a job abort. It also names the
     # run folder, so that a restart can resume it.
     local run_dir resume=()
-    run_dir="$("$py" -m a3c.config --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
+    if [ "$module" = a3c.pretrain ]; then
+        run_dir="$("$py" -m a3c.pretrain --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
+    else
+        run_dir="$("$py" -m a3c.config --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
+    fi
     mpi_env
     if [ "$transport" = tcp ]; then tcp_env "$hostfile"; fi
     local mpirun
@@ -130,7 +140,7 @@ main() {
     while true; do
         run_job "$mpirun" -n "$nprocs" ${hostfile:+--hostfile "$hostfile"} \
             -x OMP_NUM_THREADS -x PYTHONUNBUFFERED=1 -x SDL_NO_SIGNAL_HANDLERS \
-            "$py" -m mpi4py -m a3c.train --run-dir "$run_dir" "${args[@]+"${args[@]}"}" "${resume[@]+"${resume[@]}"}"
+            "$py" -m mpi4py -m "$module" --run-dir "$run_dir" "${args[@]+"${args[@]}"}" "${resume[@]+"${resume[@]}"}"
         if [ -n "$job_signal" ]; then
             case "$job_signal" in INT) exit 130 ;; TERM) exit 143 ;; *) exit 129 ;; esac
         fi

@@ -1,4 +1,5 @@
-"""Behaviour cloning, then DAgger, from a3c.expert: `mpirun -n N python -m mpi4py -m a3c.pretrain [options]`.
+"""Behaviour cloning, then DAgger, from a3c.expert: `./mpirun.sh --pretrain [options]`, which runs
+`mpirun -n N python -m mpi4py -m a3c.pretrain [options]`.
 
 Every worker drives its own env with the round's mixture of expert and learner and sends each episode's
 states, the expert's labels for them and the critic's targets to rank 0 (a3c/dagger.py). Rank 0 adds them to
@@ -50,10 +51,22 @@ def parse_args(argv: list[str]) -> tuple[Config, Pretrain]:
     return cfg, Pretrain(**{k: v for k, v in args.items() if k in pre}).validate()
 
 
+def check_new_run_dir(cfg: Config):
+    run_dir = cfg.resolved_run_dir()
+    try:
+        config.check_run_dir(run_dir)
+    except ConfigError as e:
+        if "already holds a run" in str(e):  # its own advice, --resume, is a3c.train's
+            raise ConfigError(
+                f"--run-dir {run_dir} already holds a run; pretraining does not resume: give another"
+            ) from None
+        raise
+    return run_dir
+
+
 def prepare(argv: list[str], world_size: int) -> tuple[Config, Pretrain]:
     cfg, options = parse_args(argv)
-    run_dir = cfg.resolved_run_dir()
-    config.check_run_dir(run_dir)
+    run_dir = check_new_run_dir(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg.run_dir = str(run_dir)
     config.write_json(
@@ -246,11 +259,28 @@ def run_master(cfg: Config, options: Pretrain, world, stop: StopRequest) -> dict
     }  # fmt: skip
 
 
+def preflight(argv: list[str]) -> int:
+    """`--print-run-dir ARGS`: check ARGS as rank 0 will and print the run folder, before mpirun starts any rank
+    (./mpirun.sh --pretrain)."""
+    try:
+        cfg, _ = parse_args(argv)
+        check_new_run_dir(cfg)
+    except ConfigError as e:
+        print(f"a3c.pretrain: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SystemExit as e:  # argparse has printed its own one-line message
+        return int(e.code or 0)
+    print(cfg.resolved_run_dir())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if "-h" in argv or "--help" in argv:
         build_parser().print_help()
         return 0
+    if argv[:1] == ["--print-run-dir"]:
+        return preflight(argv[1:])
     from mpi4py import MPI
 
     world = MPI.COMM_WORLD

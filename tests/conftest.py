@@ -39,6 +39,7 @@ PROCESS_MODULES = {
     "test_bench_scaling",
     "test_e2e",
     "test_modes",
+    "test_pretrain",
     "test_reliability",
     "test_transport",
 }

@@ -101,6 +101,10 @@ class Config:
     its gradient, measures the mean KL divergence that step moves the policy by on the rollout's own states,
     and scales the gradient down until that is within this (a3c/trust.py); 0: every gradient is sent as
     clipped"""
+    kl_target: float = 0.0
+    """nats; > 0: rank 0 scales the lr down (never up past --lr-schedule's) so that the KL divergence the
+    workers predict for a full step, on their rollouts' states, stays near this in geometric mean: the step
+    then shrinks as the policy turns near-deterministic, where the same lr moves it most (a3c/trust.py); 0: off"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
     advantage_clip: float = 0.0
@@ -222,6 +226,7 @@ class Config:
         for name in (
             "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
             "delay_compensation", "anchor_coef", "anchor_slack", "value_huber", "advantage_clip", "kl_limit",
+            "kl_target",
         ):  # fmt: skip
             if not 0 <= getattr(self, name) < float("inf"):
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
@@ -247,8 +252,9 @@ class Config:
                     raise ConfigError(f"{flag(name)} shapes the anchor's pull, which is off: give --anchor-coef too")
         if self.update_clip and self.optimizer != "rmsprop":
             raise ConfigError(f"--update-clip bounds RMSProp's step; it does nothing with --optimizer {self.optimizer}")
-        if self.kl_limit and self.optimizer != "rmsprop":
-            raise ConfigError(f"--kl-limit predicts RMSProp's step; it cannot with --optimizer {self.optimizer}")
+        for name in ("kl_limit", "kl_target"):
+            if getattr(self, name) and self.optimizer != "rmsprop":
+                raise ConfigError(f"{flag(name)} predicts RMSProp's step; it cannot with --optimizer {self.optimizer}")
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.max_lag < 0:
@@ -310,6 +316,7 @@ PREDATED = {
     "init_from": "",
     "freeze": "none",
     "kl_limit": 0.0,
+    "kl_target": 0.0,
 }
 
 

@@ -29,6 +29,7 @@ from a3c.modes import Modes
 from a3c.monitor import Monitor
 from a3c.optim import learning_rate, make_optimizer
 from a3c.shutdown import StopRequest
+from a3c.trust import KLScale
 
 
 class Master(Modes):
@@ -57,6 +58,7 @@ class Master(Modes):
 
         self.counters = Counters()
         self.guard = Guard(cfg.return_window, cfg.collapse_drop, cfg.max_rollbacks)
+        self.kl_scale = KLScale(cfg.kl_target)
         returns = self.restore(resume) if resume is not None else []
         self.start_frame = self.counters.frames
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -85,6 +87,7 @@ class Master(Modes):
         self.optimizer.load_state_dict(state["optimizer"])
         self.counters = Counters.restore(state)
         self.guard.restore(state, have_best=(self.ckpt_dir / "best.pt").exists())
+        self.kl_scale.restore(state)
         if "torch_rng" in state:
             torch.set_rng_state(state["torch_rng"])
         return [float(r) for r in state.get("returns", [])]
@@ -94,9 +97,19 @@ class Master(Modes):
     def reply(self, i: int, command: int) -> None:
         """Send the current parameters to worker i, tagged with their version."""
         with self.phases("reply"):
-            lr = learning_rate(self.cfg, self.counters.frames, self.guard.best_return)
             link = self.links[i]
-            link.reply(self.counters.updates, command, self.params, self.cfg.poll_interval, self.past_deadline, lr)
+            link.reply(
+                self.counters.updates,
+                command,
+                self.params,
+                self.cfg.poll_interval,
+                self.past_deadline,
+                self.current_lr(),
+            )
+
+    def current_lr(self) -> float:
+        """The schedule's lr (optim.learning_rate), times --kl-target's factor."""
+        return learning_rate(self.cfg, self.counters.frames, self.guard.best_return) * self.kl_scale.scale
 
     def account(self, msg: comm.GradientMessage, lag: int) -> None:
         """Count a gradient's frames and episodes, and act on the guard's verdict on the moving average."""
@@ -109,6 +122,7 @@ class Master(Modes):
                 self.first_gradient = (self.last_frame_time, c.frames)
             c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
             self.monitor.record_update(msg.header[comm.G_STATS], lag)
+            self.kl_scale.update(float(msg.header[comm.G_KL_PREDICTED]))
             for ret, length in msg.episodes():
                 c.episodes += 1
                 self.monitor.record_episode(ret, length, c.frames)
@@ -166,6 +180,7 @@ class Master(Modes):
             "optimizer": self.optimizer.state_dict(),
             **counters,
             **self.guard.state(),
+            **self.kl_scale.state(),
             "moving_average_return": self.monitor.mean_return(),
             "returns": list(self.monitor.returns),
             "torch_rng": torch.get_rng_state(),
@@ -231,7 +246,8 @@ class Master(Modes):
                     "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.trainable.numel(),
                 })  # fmt: skip
                 self.marks = (cpu, wall, self.busy, c.updates)
-                lr = learning_rate(cfg, c.frames, self.guard.best_return)
+                extra["optimizer/kl_lr_scale"] = self.kl_scale.scale
+                lr = self.current_lr()
                 self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
         return saved
 

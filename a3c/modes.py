@@ -15,7 +15,7 @@ import torch
 from mpi4py import MPI
 
 from a3c import comm
-from a3c.optim import learning_rate, set_lr
+from a3c.optim import set_lr
 
 
 class Modes:
@@ -39,7 +39,7 @@ class Modes:
 
     def update(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
         self.trainable.grad = grad[self.frozen :]  # a view of the receive buffer: no copy
-        set_lr(self.optimizer, learning_rate(self.cfg, self.counters.frames, self.guard.best_return) * lr_scale)
+        set_lr(self.optimizer, self.current_lr() * lr_scale)
         with self.phases("step"):
             self.optimizer.step()
         self.counters.updates += 1

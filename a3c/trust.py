@@ -74,14 +74,14 @@ class StepPredictor:
             return mean_kl(logits, self.model(obs)[0], self.cfg.policy)
 
     def bound(self, params: torch.Tensor, grad: torch.Tensor, lr: float, obs, logits: torch.Tensor):
-        """Scale `grad` in place so that the predicted step's KL is within cfg.kl_limit, and fold the scaled
+        """Scale `grad` in place so that the predicted step's KL is within cfg.kl_limit (if set), and fold the scaled
         gradient into the square average. Returns (the full gradient's predicted KL, the scale applied)."""
         if not bool(torch.isfinite(grad).all()):
             return float("nan"), 1.0  # rank 0 rejects a non-finite gradient: it must not reach the average either
         limit, logits = self.cfg.kl_limit, logits.detach()
         first = kl = self.kl_after(params, grad, lr, obs, logits)
         scale, tries = 1.0, 1
-        while kl > limit and tries < MAX_TRIES:
+        while limit and kl > limit and tries < MAX_TRIES:  # limit 0: predict only (for --kl-target)
             factor = float(np.clip(np.sqrt(limit / kl), 0.1, 0.5))
             grad.mul_(factor)
             scale *= factor
@@ -89,3 +89,38 @@ class StepPredictor:
             tries += 1
         self.square_avg.copy_(self.trial_avg)  # the average rank 0 will hold after this (scaled) gradient
         return first, scale
+
+
+class KLScale:
+    """--kl-target: rank 0's factor on the lr, adapted so that the workers' predicted KL of a full step stays
+    near the target (in geometric mean).
+
+    A per-update bound scales each gradient by its own KL, which weights the rollouts unequally: those whose
+    gradient would move the policy most count least. This scales every gradient alike, by a factor that
+    follows how sensitive the policy has become: about 1 while the policy is still spread out and the full
+    step moves it little, falling as it turns near-deterministic. It never raises the lr above the schedule's.
+    """
+
+    RATE = 0.01  # per gradient, in log units per nat-ratio: a KL 10x the target shrinks the lr 3x in 100 updates
+    FLOOR = 1e-3
+
+    def __init__(self, target: float):
+        self.target, self.log_scale = target, 0.0
+
+    @property
+    def scale(self) -> float:
+        return float(np.exp(self.log_scale))
+
+    def update(self, kl: float) -> None:
+        """Fold in one gradient's predicted KL (made at the lr it was sent with, so at the current scale)."""
+        if not self.target or not np.isfinite(kl) or kl <= 0:
+            return
+        # the KL of a small step grows with the square of its size: half the log ratio moves the step to the target
+        step = self.log_scale + self.RATE * 0.5 * (np.log(self.target) - np.log(kl))
+        self.log_scale = float(np.clip(step, np.log(self.FLOOR), 0.0))
+
+    def state(self) -> dict:
+        return {"kl_log_scale": self.log_scale}
+
+    def restore(self, state: dict) -> None:
+        self.log_scale = float(state.get("kl_log_scale", 0.0))

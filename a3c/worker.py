@@ -126,7 +126,7 @@ class Rollout:
         self.dormant = DormantUnits(self.model)
         self.entropy_weight = EntropyWeight(cfg.entropy_coef, cfg.entropy_target) if cfg.entropy_target else None
         self.anchor = PolicyAnchor(cfg, self.obs[0].shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
-        self.trust = StepPredictor(cfg, self.obs[0].shape, n_actions) if cfg.kl_limit else None
+        self.trust = StepPredictor(cfg, self.obs[0].shape, n_actions) if cfg.kl_limit or cfg.kl_target else None
         self.lr = 0.0  # rank 0's lr, as the last parameters received were tagged with
 
     @property

@@ -113,16 +113,23 @@ def test_workers_bound_each_step_with_the_lr_rank_0_tags_its_parameters_with(mpi
     """--kl-limit end to end: the workers predict rank 0's step with the lr from the parameters' header (a
     missing one would make every prediction NaN or 0) and, at a limit no step meets, scale every gradient."""
     run_dir = tmp_path / "run"
-    args = f"--total-frames 2000 --run-dir {run_dir} --kl-limit 1e-12 --log-interval 1 --seed 3".split()
+    args = f"--total-frames 2000 --run-dir {run_dir} --kl-limit 1e-12 --kl-target 1e-12 --log-interval 1 --seed 3"
+    args = args.split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
     events.Reload()
     predicted = [e.value for e in events.Scalars("losses/kl_predicted")]
     scale = [e.value for e in events.Scalars("losses/kl_scale")]
-    assert predicted and all(0 < kl < 1 for kl in predicted)
+    # (at the lr's floor, late on, a step can move a float32 policy by exactly 0)
+    assert predicted and predicted[0] > 0 and all(0 <= kl < 1 for kl in predicted)
     assert all(0 < s < 1 for s in scale)
     assert all(e.value >= kl for e, kl in zip(events.Scalars("losses/kl_predicted_max"), predicted))
+    # --kl-target: at a target no step meets, rank 0's factor on the lr only falls, and the lr logged with it
+    factor = [e.value for e in events.Scalars("optimizer/kl_lr_scale")]
+    assert factor[-1] < 1.0 and factor == sorted(factor, reverse=True)
+    lr = [e.value for e in events.Scalars("charts/learning_rate")]
+    assert lr[-1] < 1e-3 * factor[0]
 
 
 def test_a_run_started_from_a_network_keeps_its_frozen_torso(mpirun, tmp_path):

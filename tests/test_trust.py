@@ -151,3 +151,44 @@ def test_the_limit_needs_rmsprop():
         Config(kl_limit=0.01, optimizer="adam").validate()
     with pytest.raises(ConfigError, match="--kl-limit"):
         Config(kl_limit=-1.0).validate()
+
+
+def test_the_lr_factor_follows_the_predicted_kl_by_hand():
+    from a3c.trust import KLScale
+
+    control = KLScale(target=0.01)
+    # a KL 10x the target: log(0.01 / 0.1) = -2.302585, half of it times the rate 0.01 per gradient
+    control.update(0.1)
+    assert control.scale == pytest.approx(math.exp(-0.01 * 0.5 * math.log(10)), rel=1e-12)
+    for _ in range(99):
+        control.update(0.1)
+    assert control.scale == pytest.approx(10**-0.5, rel=1e-9)  # 100 gradients: the step cut by sqrt(10)
+    # below the target it climbs back, but never past the schedule's lr
+    for _ in range(1000):
+        control.update(1e-4)
+    assert control.scale == 1.0
+    control.update(float("nan"))
+    control.update(0.0)  # a worker that predicted nothing (a non-finite gradient) changes nothing
+    assert control.scale == 1.0
+    for _ in range(100_000):
+        control.update(100.0)
+    assert control.scale == pytest.approx(KLScale.FLOOR)
+    restored = KLScale(0.01)
+    restored.restore(control.state())
+    assert restored.scale == control.scale
+    assert KLScale(0.01).scale == 1.0 and KLScale(0.0).scale == 1.0
+
+
+def test_a_worker_with_only_a_target_predicts_and_sends_the_gradient_as_it_is(monkeypatch):
+    from a3c import comm
+    from tests.test_returns import scripted_rollout
+
+    plain = scripted_rollout(monkeypatch, length=100, ending="running")
+    target = scripted_rollout(monkeypatch, length=100, ending="running", kl_target=1e-9)
+    target.params_msg.header[comm.P_LR] = 1e-3
+    target.received(version=0)
+    data = target.collect()[0]
+    plain.gradient(data)
+    stats = target.gradient(data)
+    assert stats.kl_predicted > 0 and stats.kl_scale == 1.0
+    assert np.array_equal(target.grad_msg.payload, plain.grad_msg.payload)

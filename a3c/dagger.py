@@ -39,11 +39,11 @@ class Pretrain:
     """episodes driven in each round, split over the workers"""
     beta_decay: float = 0.5
     """round i takes the expert's action at each step with probability this ** i, else the learner's greedy one"""
-    learner: Literal["sample", "greedy"] = "sample"
-    """how the learner acts in the mixture: sample from its softmax, or take its argmax. The discretised expert
-    dithers its steering (a full left, then straight, then a full left, for a gentle left bend), so the same
-    picture carries different labels; the learner's softmax learns their frequencies, and only sampling from it
-    steers as much as the expert did"""
+    learner: Literal["greedy", "sample"] = "greedy"
+    """how the learner acts in the mixture: take its argmax (as a3c.evaluate scores it), or sample from its
+    softmax. The discretised expert dithers its steering (a full left, then straight, then a full left, for a
+    gentle bend), so one picture carries several labels, and the softmax learns their frequencies; but a
+    network pretrained with greedy rounds scored 445.5 greedy and 171.5 sampled (runs/EXPERIMENTS.md)"""
     epochs: int = 4
     """passes over the aggregated dataset after each round"""
     batch_size: int = 128
@@ -68,7 +68,7 @@ class Pretrain:
             raise ConfigError(f"--beta-decay must be in [0, 1], got {self.beta_decay}")
         if not 0 < self.bc_lr < float("inf"):
             raise ConfigError(f"--bc-lr must be a positive finite number, got {self.bc_lr}")
-        for name, choices in (("critic", ("returns", "none")), ("learner", ("sample", "greedy"))):
+        for name, choices in (("critic", ("returns", "none")), ("learner", ("greedy", "sample"))):
             if getattr(self, name) not in choices:
                 raise ConfigError(f"{flag(name)} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
         return self

@@ -47,9 +47,10 @@ G_STATS = slice(G_POLICY_LOSS, G_KL_SCALE + 1)  # the rollout's statistics, in m
 G_EP_RETURN = G_INTS + 12
 GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 
-# Params header: int32 slots, then the lr rank 0 steps with now (float32; --kl-limit predicts the step with it).
-P_VERSION, P_COMMAND, P_LR = 0, 1, 2
-PARAMS_HEADER = 3
+# Params header: int32 slots (the last one the run's frame count, which --critic-warmup reads), then the lr
+# rank 0 steps with now (float32; --kl-limit predicts the step with it).
+P_VERSION, P_COMMAND, P_FRAMES, P_LR = 0, 1, 2, 3
+PARAMS_HEADER = 4
 CMD_TRAIN, CMD_STOP = 0, 1
 # G_STATUS: a gradient, or a worker whose env keeps failing (no gradient; it waits to be told to stop)
 STATUS_OK, STATUS_FAILED = 0, 1
@@ -129,11 +130,11 @@ class WorkerLink:
     def listen(self) -> MPI.Request:
         return self.world.Irecv(self.inbox.buf, source=self.rank, tag=TAG_GRAD)
 
-    def reply(self, version: int, command: int, params: np.ndarray, poll: float, give_up=None, lr: float = 0.0) -> None:
-        """Send `params`, tagged with their version and the current lr, once the previous send is done with the
-        buffer."""
+    def reply(self, version: int, command: int, params: np.ndarray, poll: float, give_up=None, lr=0.0, frames=0):
+        """Send `params`, tagged with their version, the run's frames and the current lr, once the previous send
+        is done with the buffer."""
         wait(self.sending, poll, give_up=give_up)
-        self.outbox.ints[P_VERSION], self.outbox.ints[P_COMMAND] = version, command
+        self.outbox.ints[[P_VERSION, P_COMMAND, P_FRAMES]] = version, command, frames
         self.outbox.header[P_LR] = lr
         self.outbox.payload[:] = params
         self.sending = self.world.Isend(self.outbox.buf, dest=self.rank, tag=TAG_PARAMS)

@@ -105,6 +105,11 @@ class Config:
     """nats; > 0: rank 0 scales the lr down (never up past --lr-schedule's) so that the KL divergence the
     workers predict for a full step, on their rollouts' states, stays near this in geometric mean: the step
     then shrinks as the policy turns near-deterministic, where the same lr moves it most (a3c/trust.py); 0: off"""
+    critic_warmup: int = 0
+    """frames at the start of a run during which the workers send only the critic's part of their gradient
+    (the value head, and the critic's own torso with --torso separate), so the policy stays as it was while the
+    critic learns its returns: for --init-from a network whose critic was never trained on its policy's
+    returns; 0: off"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
     advantage_clip: float = 0.0
@@ -262,6 +267,8 @@ class Config:
         for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0)):
             if self.mode != "async" and getattr(self, name) != off:
                 raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {self.mode}")
+        if self.critic_warmup < 0:
+            raise ConfigError(f"--critic-warmup must be >= 0 frames, got {self.critic_warmup}")
         if self.max_rollbacks < 0:
             raise ConfigError(f"--max-rollbacks must be >= 0, got {self.max_rollbacks}")
         if self.resume and self.run_dir and Path(self.run_dir).resolve() != Path(self.resume).resolve():
@@ -317,6 +324,7 @@ PREDATED = {
     "freeze": "none",
     "kl_limit": 0.0,
     "kl_target": 0.0,
+    "critic_warmup": 0,
 }
 
 

@@ -95,16 +95,12 @@ class Master(Modes):
     # -- one gradient (the update rules of the three modes are a3c/modes.py's)
 
     def reply(self, i: int, command: int) -> None:
-        """Send the current parameters to worker i, tagged with their version."""
+        """Send the current parameters to worker i, tagged with their version, the frames and the lr."""
         with self.phases("reply"):
             link = self.links[i]
+            c = self.counters
             link.reply(
-                self.counters.updates,
-                command,
-                self.params,
-                self.cfg.poll_interval,
-                self.past_deadline,
-                self.current_lr(),
+                c.updates, command, self.params, self.cfg.poll_interval, self.past_deadline, self.current_lr(), c.frames
             )
 
     def current_lr(self) -> float:
@@ -247,6 +243,7 @@ class Master(Modes):
                 })  # fmt: skip
                 self.marks = (cpu, wall, self.busy, c.updates)
                 extra["optimizer/kl_lr_scale"] = self.kl_scale.scale
+                extra["optimizer/critic_warmup"] = float(c.frames < cfg.critic_warmup)
                 lr = self.current_lr()
                 self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
         return saved

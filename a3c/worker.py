@@ -128,6 +128,11 @@ class Rollout:
         self.anchor = PolicyAnchor(cfg, self.obs[0].shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
         self.trust = StepPredictor(cfg, self.obs[0].shape, n_actions) if cfg.kl_limit or cfg.kl_target else None
         self.lr = 0.0  # rank 0's lr, as the last parameters received were tagged with
+        self.frames = 0  # the run's frame count, likewise
+        critic = list(self.model.critic.parameters())
+        if self.model.critic_features is not None:
+            critic += list(self.model.critic_features.parameters())
+        self.not_critic = [p for p in self.model.parameters() if all(p is not q for q in critic)]
 
     @property
     def env(self):
@@ -145,6 +150,7 @@ class Rollout:
     def received(self, version: int) -> None:
         """New parameters have landed in params_msg."""
         self.lr = float(self.params_msg.header[comm.P_LR])
+        self.frames = int(self.params_msg.ints[comm.P_FRAMES])
         if self.anchor:
             self.anchor.follow(self.params_msg.payload, version)
 
@@ -255,6 +261,9 @@ class Rollout:
             kl = float(kl_term.detach())
         self.grad_msg.payload[:] = 0.0
         loss.backward()
+        if self.frames < cfg.critic_warmup:
+            for p in self.not_critic:  # the policy stays put: only the critic learns
+                p.grad.zero_()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
         kl_predicted, kl_scale = 0.0, 1.0
         if self.trust:

@@ -150,6 +150,21 @@ def test_a_run_started_from_a_network_keeps_its_frozen_torso(mpirun, tmp_path):
     assert json.loads((run_dir / "config.json").read_text())["config"]["init_from"] == str(model)
 
 
+def test_during_the_critic_warmup_only_the_critic_trains(mpirun, tmp_path):
+    """--init-from the shipped model with --critic-warmup past the budget: every weight but the value head's is
+    the model's, bit for bit, at the end, and the value head has trained."""
+    from a3c.checkpoint import load
+
+    model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
+    run_dir = tmp_path / "run"
+    args = f"--total-frames 1200 --run-dir {run_dir} --init-from {model} --critic-warmup 100000 --seed 3".split()
+    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    start, end = load(model)["model"], load(run_dir / "checkpoints" / "last.pt")["model"]
+    assert all(torch.equal(start[k], end[k]) for k in start if not k.startswith("critic."))
+    assert not torch.equal(start["critic.weight"], end["critic.weight"])
+
+
 def test_init_from_refuses_what_cannot_start_the_run_in_one_line(mpirun, tmp_path):
     model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
     for args, message in [

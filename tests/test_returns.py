@@ -142,3 +142,28 @@ def test_a_frozen_torso_gets_no_gradient_from_a_worker(monkeypatch):
     torso = sum(p.numel() for p in rollout.model.torso.parameters())
     assert not rollout.grad_msg.payload[:torso].any()
     assert rollout.grad_msg.payload[torso:].any()
+
+
+@pytest.mark.parametrize("torso", ["shared", "separate"])
+def test_during_the_critic_warmup_a_worker_sends_only_the_critics_gradient(monkeypatch, torso):
+    """--critic-warmup F: while rank 0's frame count (in the parameters' header) is below F, every element of
+    the gradient outside the critic (its head, and its own torso with --torso separate) is 0; from F on, the
+    gradient is the plain one."""
+    from a3c import comm
+
+    plain = scripted_rollout(monkeypatch, length=100, ending="running", torso=torso)
+    warm = scripted_rollout(monkeypatch, length=100, ending="running", torso=torso, critic_warmup=1000)
+    data = warm.collect()[0]
+    critic = {id(p) for p in warm.model.critic.parameters()}
+    if torso == "separate":
+        critic |= {id(p) for p in warm.model.critic_features.parameters()}
+    for frames, warming in ((999, True), (1000, False)):
+        warm.params_msg.ints[comm.P_FRAMES] = frames
+        warm.received(version=0)
+        # neither gradient reaches the clip of 40 here, so the critic's part is the same in both
+        assert plain.gradient(data).grad_norm < 40 and warm.gradient(data).grad_norm < 40
+        for p, q in zip(warm.model.parameters(), plain.model.parameters()):
+            if id(p) in critic or not warming:
+                assert torch.allclose(p.grad, q.grad, rtol=1e-5, atol=1e-7)
+            else:
+                assert not p.grad.any()

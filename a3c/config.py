@@ -273,10 +273,7 @@ class Config:
             raise ConfigError(f"--max-rollbacks must be >= 0, got {self.max_rollbacks}")
         if self.resume and self.run_dir and Path(self.run_dir).resolve() != Path(self.resume).resolve():
             raise ConfigError(f"--run-dir {self.run_dir} and --resume {self.resume} name different folders")
-        for name, hint in typing.get_type_hints(Config).items():
-            if typing.get_origin(hint) is Literal and getattr(self, name) not in typing.get_args(hint):
-                choices = ", ".join(typing.get_args(hint))
-                raise ConfigError(f"{flag(name)} must be one of {choices}, got {getattr(self, name)!r}")
+        check_choices(self)
         return self
 
     def resolved_run_dir(self) -> Path:
@@ -326,6 +323,15 @@ PREDATED = {
     "kl_target": 0.0,
     "critic_warmup": 0,
 }
+
+
+def check_choices(options) -> None:
+    """Raise ConfigError for the first Literal-typed field of the dataclass `options` whose value is not one of
+    its choices (argparse checks the CLI; this checks a config read back from a file or a message)."""
+    for name, hint in typing.get_type_hints(type(options)).items():
+        if typing.get_origin(hint) is Literal and getattr(options, name) not in typing.get_args(hint):
+            choices = ", ".join(typing.get_args(hint))
+            raise ConfigError(f"{flag(name)} must be one of {choices}, got {getattr(options, name)!r}")
 
 
 def flag(name: str) -> str:

@@ -1,4 +1,4 @@
-"""The parts of a3c.pretrain that need no MPI: its options, the β schedule, the episode message, the critic's
+"""The parts of a3c.pretrain that run without mpirun: its options, the β schedule, the episode message, the critic's
 targets, the aggregated dataset and the supervised step.
 
 DAgger (Ross et al. 2011), as the DDQN + DAgger report ran it: round i drives with the mixture
@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from a3c.comm import Message
 from a3c.loss import nstep_returns
 
 # Config's options that a3c.pretrain takes: the env, the network, the seed and what the critic's targets
@@ -59,7 +60,7 @@ class Pretrain:
     is trained, and the value head stays as initialised"""
 
     def validate(self):
-        from a3c.config import ConfigError, flag
+        from a3c.config import ConfigError, check_choices, flag
 
         for name in ("rounds", "episodes_per_round", "epochs", "batch_size", "max_states"):
             if getattr(self, name) < 1:
@@ -68,9 +69,7 @@ class Pretrain:
             raise ConfigError(f"--beta-decay must be in [0, 1], got {self.beta_decay}")
         if not 0 < self.bc_lr < float("inf"):
             raise ConfigError(f"--bc-lr must be a positive finite number, got {self.bc_lr}")
-        for name, choices in (("critic", ("returns", "none")), ("learner", ("greedy", "sample"))):
-            if getattr(self, name) not in choices:
-                raise ConfigError(f"{flag(name)} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
+        check_choices(self)
         return self
 
 
@@ -90,7 +89,7 @@ def targets(rewards: np.ndarray, truncated: bool, last_value: float, gamma: floa
     return nstep_returns(rewards, last_value if truncated else 0.0, gamma)
 
 
-class EpisodeMessage:
+class EpisodeMessage(Message):
     """One episode, worker -> rank 0, in one flat float32 buffer:
     [steps, truncated, expert steps, frames (int32) | return | labels (int32) | targets | observations (bytes)].
     The uint8 observations travel as the float32 buffer's bytes, padded to whole float32 words."""
@@ -102,11 +101,10 @@ class EpisodeMessage:
         self.obs_shape, self.cap = tuple(obs_shape), max_steps(action_repeat)
         self.obs_bytes = int(np.prod(obs_shape))
         words = -(-self.cap * self.obs_bytes // 4)
-        self.buf = np.zeros(self.HEADER + 2 * self.cap + words, dtype=np.float32)
-        self.ints = self.buf[: self.HEADER].view(np.int32)
-        self.labels = self.buf[self.HEADER : self.HEADER + self.cap].view(np.int32)
-        self.targets = self.buf[self.HEADER + self.cap : self.HEADER + 2 * self.cap]
-        raw = self.buf[self.HEADER + 2 * self.cap :].view(np.uint8)
+        super().__init__(self.HEADER, 2 * self.cap + words)
+        self.labels = self.payload[: self.cap].view(np.int32)
+        self.targets = self.payload[self.cap : 2 * self.cap]
+        raw = self.payload[2 * self.cap :].view(np.uint8)
         self.obs = raw[: self.cap * self.obs_bytes].reshape(self.cap, *self.obs_shape)
 
     def write(self, obs, labels, targets_, truncated: bool, expert_steps: int, frames: int, ret: float) -> None:

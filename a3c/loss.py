@@ -6,7 +6,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from a3c.model import build_model, flatten_parameters, num_parameters, policy_distribution
+from a3c.model import policy_distribution, shadow_model
 
 
 def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
@@ -158,13 +158,8 @@ class PolicyAnchor:
     """
 
     def __init__(self, cfg, obs_shape: tuple[int, ...], n_actions: int, horizon: float):
-        with torch.random.fork_rng(devices=[]):  # its initial weights are never used: leave the worker's stream be
-            self.model = build_model(cfg, obs_shape, n_actions)
+        self.model, self.weights = shadow_model(cfg, obs_shape, n_actions)
         self.horizon = horizon
-        n = num_parameters(self.model)
-        self.weights = np.zeros(n, dtype=np.float32)
-        flatten_parameters(self.model, self.weights, np.zeros(n, dtype=np.float32))
-        self.model.requires_grad_(False)
         self.version: int | None = None
 
     def follow(self, params: np.ndarray, version: int) -> None:

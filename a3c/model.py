@@ -190,3 +190,15 @@ def freeze_layers(model: ActorCritic, freeze: str) -> None:
 
 def num_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
+
+
+def shadow_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> tuple[ActorCritic, np.ndarray]:
+    """A second network of cfg's shape that only reads its weights from the flat array returned with it (no
+    gradient), built without drawing from torch's global generator, whose stream the worker's actions use."""
+    with torch.random.fork_rng(devices=[]):
+        model = build_model(cfg, obs_shape, n_actions)
+    n = num_parameters(model)
+    weights = np.zeros(n, dtype=np.float32)
+    flatten_parameters(model, weights, np.zeros(n, dtype=np.float32))
+    model.requires_grad_(False)
+    return model, weights

@@ -90,7 +90,7 @@ class Monitor:
             for tag, value in zip(UPDATE_TAGS, columns.mean(axis=0)):
                 w.add_scalar(tag, value, frame)
             w.add_histogram("losses/grad_norm_hist", columns[:, 3], frame)
-            if self.cfg.kl_limit:
+            if self.cfg.kl_limit or self.cfg.kl_target:
                 # a spike of one update is what the bound is for: the interval's mean would hide it
                 w.add_scalar(
                     "losses/kl_predicted_max", float(columns[:, UPDATE_TAGS.index("losses/kl_predicted")].max()), frame

@@ -97,9 +97,9 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
     action_set = envs.ACTION_SETS[cfg.action_set]
     model = build_model(cfg, env.observation_space.shape, len(action_set))
     n = num_parameters(model)
-    msg = np.full(ROUND_HEADER + n, np.nan, dtype=np.float32)
-    ints = msg[:ROUND_HEADER].view(np.int32)
-    flatten_parameters(model, msg[ROUND_HEADER:], np.zeros(n, np.float32))
+    orders = comm.Message(ROUND_HEADER, n)
+    msg, ints = orders.buf, orders.ints
+    flatten_parameters(model, orders.payload, np.zeros(n, np.float32))
     model.requires_grad_(False)
     out = EpisodeMessage(env.observation_space.shape, cfg.action_repeat)
     expert, rng = Expert(DISCRETE), np.random.default_rng(worker_seed(cfg.seed, world.rank))
@@ -166,8 +166,9 @@ def run_master(cfg: Config, options: Pretrain, world, stop: StopRequest) -> dict
     torch.manual_seed(cfg.seed)
     model = build_model(cfg, obs_shape, n_actions)
     n = num_parameters(model)
-    out = np.zeros(ROUND_HEADER + n, dtype=np.float32)
-    flatten_parameters(model, out[ROUND_HEADER:], np.zeros(n, np.float32))
+    orders = comm.Message(ROUND_HEADER, n)
+    out = orders.buf
+    flatten_parameters(model, orders.payload, np.zeros(n, np.float32))
     optimizer = torch.optim.Adam(model.parameters(), lr=options.bc_lr)
     data, rng = Dataset(options.max_states, obs_shape), np.random.default_rng(cfg.seed)
     inboxes = [EpisodeMessage(obs_shape, cfg.action_repeat) for _ in range(1, world.size)]
@@ -178,7 +179,7 @@ def run_master(cfg: Config, options: Pretrain, world, stop: StopRequest) -> dict
 
     def send_all(command: int, round_index: int, b: float, counts: list[int]) -> None:
         """The round's orders (or stop) to every worker; a stop gives up on a worker gone within STOP_GRACE."""
-        out_ints = out[:ROUND_HEADER].view(np.int32)
+        out_ints = orders.ints
         sends, deadline = [], time.monotonic() + comm.STOP_GRACE
 
         def gone() -> bool:

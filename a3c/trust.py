@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from a3c.model import build_model, flatten_parameters, num_parameters, policy_distribution
+from a3c.model import policy_distribution, shadow_model
 
 # Backtracking: each retry scales the gradient by the square root of limit/KL (the KL of a small step grows
 # with its square), never by more than a factor 10 at once nor less than a halving, for at most this many tries.
@@ -48,12 +48,8 @@ class StepPredictor:
 
     def __init__(self, cfg, obs_shape: tuple[int, ...], n_actions: int):
         self.cfg = cfg
-        with torch.random.fork_rng(devices=[]):  # its initial weights are never used: leave the worker's stream be
-            self.model = build_model(cfg, obs_shape, n_actions)
-        n = num_parameters(self.model)
-        self.weights = np.zeros(n, dtype=np.float32)
-        flatten_parameters(self.model, self.weights, np.zeros(n, dtype=np.float32))
-        self.model.requires_grad_(False)
+        self.model, self.weights = shadow_model(cfg, obs_shape, n_actions)
+        n = len(self.weights)
         self.flat = torch.from_numpy(self.weights)
         self.square_avg = torch.ones(n)
         self.trial_avg, self.step = torch.empty(n), torch.empty(n)

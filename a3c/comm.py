@@ -52,8 +52,9 @@ GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 P_VERSION, P_COMMAND, P_FRAMES, P_LR = 0, 1, 2, 3
 PARAMS_HEADER = 4
 CMD_TRAIN, CMD_STOP = 0, 1
-# G_STATUS: a gradient, or a worker whose env keeps failing (no gradient; it waits to be told to stop)
-STATUS_OK, STATUS_FAILED = 0, 1
+# G_STATUS: a gradient; a worker whose env keeps failing (no gradient; it waits to be told to stop); or frames
+# and episodes with no gradient yet (a --algo ddqn worker whose replay memory is still filling)
+STATUS_OK, STATUS_FAILED, STATUS_NO_GRADIENT = 0, 1, 2
 
 # After a stop, how long rank 0 waits for the workers to report in before it leaves them. A worker waits
 # STOP_GRACE + WORKER_EXTRA for rank 0's word, so that an answer sent at the end of rank 0's grace still lands.
@@ -94,11 +95,13 @@ class GradientMessage(Message):
         kl_scale=1.0,
         episodes=(),
         env_restarts=0,
+        status=STATUS_OK,
     ):
+        """The statistics' names are A3C's; --algo ddqn fills the same slots with its own (monitor.DDQN_TAGS)."""
         if len(episodes) > MAX_EPISODES:
             raise ValueError(f"at most {MAX_EPISODES} episodes fit in one message, got {len(episodes)}")
         self.ints[[G_VERSION, G_STEPS, G_FRAMES, G_EPISODES]] = version, steps, frames, len(episodes)
-        self.ints[[G_STATUS, G_ENV_RESTARTS]] = STATUS_OK, env_restarts
+        self.ints[[G_STATUS, G_ENV_RESTARTS]] = status, env_restarts
         stats = (
             policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef, anchor_kl,
             anchor_weight, kl_predicted, kl_scale,
@@ -150,6 +153,9 @@ class WorkerLink:
     def failed(self) -> bool:
         """The worker's env kept failing: its message carries no gradient."""
         return int(self.inbox.ints[G_STATUS]) == STATUS_FAILED
+
+    def carries_gradient(self) -> bool:
+        return int(self.inbox.ints[G_STATUS]) == STATUS_OK
 
 
 def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None, give_up=None) -> bool:

@@ -69,6 +69,10 @@ class Config:
     """discrete actions: default = accelerate, brake, left, right; stock5 = gymnasium's discrete CarRacing set"""
 
     # Algorithm
+    algo: Literal["a3c", "ddqn"] = "a3c"
+    """a3c: the actor-critic, each worker sending the gradient of its n-step rollout; ddqn: Double DQN on the
+    same parameter server (downpour SGD, as the seed papers ran it): each worker acts epsilon-greedily, keeps
+    its own replay memory and sends the gradient of a sampled minibatch's loss (a3c/dqn.py)"""
     n_steps: int = 20
     """agent steps per rollout before a gradient is sent (fewer when an episode ends)"""
     envs_per_worker: int = 1
@@ -130,12 +134,36 @@ class Config:
     once that exceeds 1, so the policy, value and entropy terms keep the weights they start with as the
     returns grow; none: raw"""
 
+    # Double DQN (--algo ddqn)
+    replay_capacity: int = 50_000
+    """ddqn: agent steps each worker's replay memory holds, one 96x96 uint8 frame each (the stacks are rebuilt
+    by index): 9,231 bytes a step with its action, reward and flags, 0.46 GB a worker at 50,000"""
+    learning_starts: int = 5_000
+    """ddqn: agent steps a worker's memory holds before it sends its first gradient (until then its messages
+    carry its frames and episodes, and rank 0 steps nothing)"""
+    batch_size: int = 32
+    """ddqn: transitions sampled from the worker's memory for each gradient"""
+    train_every: int = 4
+    """ddqn: agent steps a worker adds to its memory between two gradients (fewer when an episode ends)"""
+    target_interval: int = 2_000
+    """ddqn: parameter versions (rank 0's updates) between refreshes of the workers' target network: a worker
+    copies the parameters it receives into its target whenever their version has crossed a multiple of this"""
+    td_steps: int = 1
+    """ddqn: the rewards summed before bootstrapping from the target network (n-step targets; 1 is Double
+    DQN's own one-step target)"""
+    epsilon_start: float = 1.0
+    """ddqn: the probability of a uniform random action at frame 0"""
+    epsilon_end: float = 0.05
+    """ddqn: the probability of a uniform random action from --epsilon-frames on"""
+    epsilon_frames: int = 1_000_000
+    """ddqn: run frames (all workers') over which epsilon falls linearly from --epsilon-start to --epsilon-end"""
+
     # Optimizer (rank 0)
     optimizer: Literal["rmsprop", "adam"] = "rmsprop"
     """optimizer held by rank 0"""
     lr: float = 0.0
-    """initial learning rate; 0 chooses it from the worker count W: 1e-3 / sqrt(W - 1), at most 1e-3 (see
-    auto_settings)"""
+    """initial learning rate; 0 chooses it from the worker count W: 1e-3 / sqrt(W - 1), at most 1e-3, and with
+    --algo ddqn 1e-4 / sqrt(W - 1) (see auto_settings)"""
     lr_schedule: Literal["linear", "constant"] = "linear"
     """linear anneals the learning rate to 0 at total_frames"""
     lr_return_start: float = 0.0
@@ -213,6 +241,12 @@ class Config:
             "frame_stack",
             "return_window",
             "hidden_size",
+            "replay_capacity",
+            "batch_size",
+            "train_every",
+            "target_interval",
+            "td_steps",
+            "epsilon_frames",
         )
         for name in positive_int:
             if getattr(self, name) < 1:
@@ -267,6 +301,7 @@ class Config:
         for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0)):
             if self.mode != "async" and getattr(self, name) != off:
                 raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {self.mode}")
+        self.check_algo_options()
         if self.critic_warmup < 0:
             raise ConfigError(f"--critic-warmup must be >= 0 frames, got {self.critic_warmup}")
         if self.max_rollbacks < 0:
@@ -275,6 +310,29 @@ class Config:
             raise ConfigError(f"--run-dir {self.run_dir} and --resume {self.resume} name different folders")
         check_choices(self)
         return self
+
+    def check_algo_options(self) -> None:
+        """Refuse an option of the other algorithm (one set away from its default), and DDQN's own bounds."""
+        others = DDQN_ONLY if self.algo == "a3c" else A3C_ONLY
+        for name in others:
+            if getattr(self, name) != DEFAULTS[name]:
+                raise ConfigError(
+                    f"{flag(name)} is an option of --algo {'ddqn' if self.algo == 'a3c' else 'a3c'}, not of --algo {self.algo}"
+                )
+        if self.algo != "ddqn":
+            return
+        for name in ("epsilon_start", "epsilon_end"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"{flag(name)} is a probability, in [0, 1]; got {getattr(self, name)}")
+        if self.learning_starts < self.batch_size:
+            raise ConfigError(
+                f"--learning-starts must be at least --batch-size ({self.batch_size}) steps, got {self.learning_starts}"
+            )
+        if self.replay_capacity < self.learning_starts + self.frame_stack + self.td_steps:
+            raise ConfigError(
+                f"--replay-capacity must hold --learning-starts ({self.learning_starts}) steps and a stack and "
+                f"target more, got {self.replay_capacity}"
+            )
 
     def resolved_run_dir(self) -> Path:
         if self.resume:
@@ -297,6 +355,17 @@ class Config:
         # Options a saved config may predate, at the value every run before them had, whatever the default now.
         return cls(**{**PREDATED, **data})
 
+
+# Options that only one algorithm reads: given to the other, they are refused (Config.check_algo_options).
+A3C_ONLY = (
+    "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
+    "anchor_slack", "kl_limit", "kl_target", "critic_warmup", "value_coef", "advantage_clip", "value_huber",
+    "advantage_norm", "policy", "torso",
+)  # fmt: skip
+DDQN_ONLY = (
+    "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
+    "epsilon_start", "epsilon_end", "epsilon_frames",
+)  # fmt: skip
 
 # Options that had another name before, as config.json and the CLI may still give them: {old: now}.
 RENAMED = {"total_steps": "total_frames"}
@@ -322,6 +391,7 @@ PREDATED = {
     "kl_limit": 0.0,
     "kl_target": 0.0,
     "critic_warmup": 0,
+    "algo": "a3c",
 }
 
 
@@ -408,7 +478,7 @@ def given_options(argv: list[str]) -> dict:
 
 
 # Options that decide the network's shape or its inputs and outputs: a checkpoint only fits its own.
-NETWORK_OPTIONS = ("model", "hidden_size", "frame_stack", "action_set", "torso", "norm", "policy")
+NETWORK_OPTIONS = ("algo", "model", "hidden_size", "frame_stack", "action_set", "torso", "norm", "policy")
 
 
 def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:
@@ -494,13 +564,15 @@ def write_json(path: Path, data, indent: int | None = None) -> None:
 # the lag grows. The square root, not 1/lag, because 1/lag measured slower than the full step at 15 workers,
 # and 1e-3 / sqrt(14) ~ 2.7e-4 is where the measured optimum at 15 workers lay (runs/baseline/lag-w15).
 BASE_LR = 1e-3
+# Double DQN's, by the same rule: about the lr DQN implementations step a minibatch of 32 with.
+BASE_LR_DDQN = 1e-4
 
 
 def auto_settings(cfg: Config, workers: int) -> dict:
     """The values chosen from the worker count for the options left at 0 ("choose for me"): {field: value}."""
     chosen = {}
     if cfg.lr == 0:
-        chosen["lr"] = BASE_LR / max(1.0, (workers - 1) ** 0.5)
+        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / max(1.0, (workers - 1) ** 0.5)
     return chosen
 
 

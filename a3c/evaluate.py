@@ -184,6 +184,13 @@ def main(argv=None) -> int:
             if world.rank == 0:
                 print(f"a3c.evaluate: error: {e}", file=sys.stderr)
             return 2
+        if args.sample and cfg.algo == "ddqn":
+            if world.rank == 0:
+                print(
+                    "a3c.evaluate: error: --sample: a ddqn checkpoint is a Q network, scored greedy on Q",
+                    file=sys.stderr,
+                )
+            return 2
         model.eval()
         policy = "random" if args.random else "sample" if args.sample else "greedy"
         env = make_eval_env(cfg, video, args.video_episodes, args.fast)

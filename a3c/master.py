@@ -117,8 +117,9 @@ class Master(Modes):
             if self.first_gradient is None:
                 self.first_gradient = (self.last_frame_time, c.frames)
             c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
-            self.monitor.record_update(msg.header[comm.G_STATS], lag)
-            self.kl_scale.update(float(msg.header[comm.G_KL_PREDICTED]))
+            if int(msg.ints[comm.G_STATUS]) == comm.STATUS_OK:  # a filling replay memory has nothing to report
+                self.monitor.record_update(msg.header[comm.G_STATS], lag)
+                self.kl_scale.update(float(msg.header[comm.G_KL_PREDICTED]))
             for ret, length in msg.episodes():
                 c.episodes += 1
                 self.monitor.record_episode(ret, length, c.frames)

@@ -143,7 +143,30 @@ class ActorCritic(nn.Module):
         return action, dist.log_prob(action), dist.entropy(), value
 
 
-def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic:
+class QNetwork(nn.Module):
+    """Double DQN's network (--algo ddqn): the same conv torso and dense layer, and one Q value per discrete
+    action."""
+
+    def __init__(self, obs_shape, n_actions: int, model: str = "a3c", hidden_size: int = 256, activation="relu",
+                 norm: str = "none"):  # fmt: skip
+        super().__init__()
+        self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
+        self.q = orthogonal(nn.Linear(hidden_size, n_actions), 1.0)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """uint8 frames in [0, 255] -> Q values, one column per action."""
+        x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
+        return self.q(self.dense(self.torso(x)))
+
+    def act(self, obs: torch.Tensor, greedy: bool = True) -> torch.Tensor:
+        """The greedy action on Q (a Q network has no distribution to sample; exploration is the worker's
+        epsilon)."""
+        return self.forward(obs).argmax(-1)
+
+
+def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic | QNetwork:
+    if getattr(cfg, "algo", "a3c") == "ddqn":
+        return QNetwork(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm)
     return ActorCritic(
         obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy
     )

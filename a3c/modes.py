@@ -51,7 +51,7 @@ class Modes:
     def apply(self, i: int, lag: int) -> None:
         """Async mode: apply worker i's gradient unless it is stale, scaled by its lag if asked."""
         cfg, c = self.cfg, self.counters
-        if not self.current(i):
+        if not self.links[i].carries_gradient() or not self.current(i):
             return
         if cfg.max_lag and lag > cfg.max_lag:
             c.lag_dropped += 1
@@ -77,7 +77,7 @@ class Modes:
         order so that the result does not depend on arrival order; returns how many went into it. A round of
         one (merge mode's usual case) is stepped on where its gradient landed, with no copy: the mean of one is
         itself, bit for bit."""
-        used = [i for i in ready if self.current(i) and self.finite(i)]
+        used = [i for i in ready if self.links[i].carries_gradient() and self.current(i) and self.finite(i)]
         if len(ready) == 1 and used:
             self.update(self.link_grads[used[0]])
         elif used:

@@ -27,6 +27,17 @@ UPDATE_TAGS = (
     "losses/kl_predicted",
     "losses/kl_scale",
 )
+# --algo ddqn's, in the order of a3c/dqn_worker.QStats (the header's first slots; the rest are unused)
+DDQN_TAGS = (
+    "losses/td_loss",
+    "q/mean_q",
+    "q/td_error",
+    "losses/grad_norm",
+    "q/epsilon",
+    "replay/fill",
+    "replay/ratio",
+    "q/target_age",
+)
 
 
 def hms(seconds: float) -> str:
@@ -87,7 +98,8 @@ class Monitor:
         w.add_scalar("charts/updates", updates, frame)
         if self.updates:
             columns = np.array(self.updates, dtype=np.float64)
-            for tag, value in zip(UPDATE_TAGS, columns.mean(axis=0)):
+            tags = DDQN_TAGS if self.cfg.algo == "ddqn" else UPDATE_TAGS
+            for tag, value in zip(tags, columns.mean(axis=0)):
                 w.add_scalar(tag, value, frame)
             w.add_histogram("losses/grad_norm_hist", columns[:, 3], frame)
             if self.cfg.kl_limit or self.cfg.kl_target:

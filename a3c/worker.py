@@ -1,4 +1,7 @@
-"""Ranks 1..N-1: roll out n steps with the latest parameters, compute the A3C gradient, send it to rank 0."""
+"""Ranks 1..N-1: roll out n steps with the latest parameters, compute the A3C gradient, send it to rank 0.
+
+run_worker drives --algo ddqn's worker (a3c/dqn_worker.py) the same way.
+"""
 
 from __future__ import annotations
 
@@ -102,6 +105,8 @@ class Stats(NamedTuple):
 
 class Rollout:
     """One worker's envs, model and message buffers."""
+
+    has_gradient = True  # every rollout sends one (a3c/dqn_worker.py's QWorker waits for its memory to fill)
 
     def __init__(self, cfg: Config, rank: int, start_frame: int = 0):
         self.cfg = cfg
@@ -307,7 +312,12 @@ def injected_faults(rank: int) -> dict[str, int]:
 def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int = 0) -> int:
     """Roll out and send gradients until rank 0 says stop; returns the process exit code."""
     torch.set_num_threads(1)
-    worker = Rollout(cfg, world.rank, start_frame)
+    if cfg.algo == "ddqn":
+        from a3c.dqn_worker import QWorker
+
+        worker = QWorker(cfg, world.rank, start_frame)
+    else:
+        worker = Rollout(cfg, world.rank, start_frame)
     faults = injected_faults(world.rank)
     poll, rollouts, failures, reported = cfg.poll_interval, 0, 0, 0
     stopped_at = []
@@ -340,8 +350,10 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
         else:
             failures = 0
             restarts, reported = worker.restarts - reported, worker.restarts
+            steps = sum(len(s.actions) for s in segments)
+            status = comm.STATUS_OK if worker.has_gradient else comm.STATUS_NO_GRADIENT
             worker.grad_msg.write_header(
-                version, sum(len(s.actions) for s in segments), frames, *stats, episodes=episodes, env_restarts=restarts
+                version, steps, frames, *stats, episodes=episodes, env_restarts=restarts, status=status
             )
             if faults.get("nan_gradient") == rollouts:
                 worker.grad_msg.payload[::7] = np.nan

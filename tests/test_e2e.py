@@ -176,3 +176,46 @@ def test_init_from_refuses_what_cannot_start_the_run_in_one_line(mpirun, tmp_pat
         result = mpirun(2, "-m", "a3c.train", "--run-dir", str(run_dir), *args, timeout=120)
         assert result.returncode == 2 and message in result.stderr, (args, result.stderr[-2000:])
         assert "Traceback" not in result.stderr and not (run_dir / "config.json").exists()
+
+
+DDQN_TAGS = {"losses/td_loss", "q/mean_q", "q/td_error", "q/epsilon", "replay/fill", "replay/ratio", "q/target_age"}
+
+
+def test_double_dqn_trains_resumes_and_is_scored_greedy_on_q(mpirun, tmp_path):
+    run_dir = tmp_path / "ddqn"
+    args = (
+        f"--algo ddqn --total-frames 3000 --run-dir {run_dir} --log-interval 1 --seed 5 --learning-starts 100 "
+        "--replay-capacity 400 --target-interval 20 --epsilon-frames 4000"
+    ).split()
+    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    # each worker's first 100 steps (400 frames) carry no gradient, then one gradient per 4 steps (16 frames)
+    assert summary["rejected_gradients"] == 0 and summary["frames"] >= 3000
+    assert 0.5 * (3000 - 800) / 16 < summary["updates"] < summary["gradients"]
+    cfg, model, state = load_model(run_dir / "checkpoints" / "last.pt")
+    assert cfg.algo == "ddqn" and model.q.out_features == state["n_actions"] == 4
+
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    events.Reload()
+    assert DDQN_TAGS <= set(events.Tags()["scalars"]), set(events.Tags()["scalars"])
+    assert "losses/policy_loss" not in events.Tags()["scalars"]
+    eps = [e.value for e in events.Scalars("q/epsilon")]
+    assert eps == sorted(eps, reverse=True) and 1.0 > eps[-1] > 0.05  # linear over 4,000 frames of 3,000
+    assert all(0 < e.value <= 1 for e in events.Scalars("replay/fill"))
+    documented = (Path(__file__).parents[1] / "docs" / "monitoring.md").read_text()
+    assert not {tag for tag in DDQN_TAGS if f"`{tag}`" not in documented}, "tags missing from docs/monitoring.md"
+
+    result = mpirun(3, "-m", "a3c.train", "--resume", str(run_dir), "--total-frames", "4500", timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert load_model(run_dir / "checkpoints" / "last.pt")[2]["frames"] >= 4500
+
+    out = tmp_path / "ddqn.json"
+    evaluate = [sys.executable, "-m", "a3c.evaluate", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "1"]
+    result = subprocess.run(
+        [*evaluate, "--json", str(out), "--fast"], capture_output=True, text=True, timeout=600, check=False
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert -150 < json.loads(out.read_text())["mean"] < 1000
+    result = subprocess.run([*evaluate, "--sample"], capture_output=True, text=True, timeout=600, check=False)
+    assert result.returncode == 2 and result.stderr.strip().count("\n") == 0 and "greedy on Q" in result.stderr

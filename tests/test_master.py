@@ -35,6 +35,7 @@ def gradient(m: Master, i: int, values, version=None) -> None:
     link = m.links[i]
     link.inbox.payload[:] = np.resize(np.asarray(values, np.float32), link.inbox.payload.size)
     link.inbox.ints[comm.G_VERSION] = m.counters.updates if version is None else version
+    link.inbox.ints[comm.G_STATUS] = comm.STATUS_OK
 
 
 def test_the_linear_schedule_falls_to_zero_at_the_budget_and_stays_there():
@@ -199,3 +200,26 @@ def test_init_from_starts_from_the_weights_and_freeze_leaves_the_torso_alone(tmp
 
     plain = master(tmp_path / "plain", seed=9, init_from=str(path))
     assert plain.frozen == 0 and plain.trainable.numel() == plain.params.size
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+def test_a_message_without_a_gradient_counts_its_frames_and_episodes_and_steps_nothing(tmp_path, mode):
+    """A --algo ddqn worker whose memory is still filling: its payload was never written (NaN), its status
+    says so, and rank 0 neither steps, nor rejects, nor moves the version."""
+    m = master(tmp_path, algo="ddqn", mode=mode)
+    before = m.params.copy()
+    for i in (0, 1):
+        m.links[i].inbox.write_header(0, 4, 16, *[0.0] * 4, episodes=[(-30.0, 960)], status=comm.STATUS_NO_GRADIENT)
+        assert np.isnan(m.links[i].inbox.payload).all()
+    if mode == "async":
+        for i in (0, 1):
+            m.apply(i, lag=0)
+            m.account(m.links[i].inbox, lag=0)
+    else:
+        assert m.apply_round([0, 1]) == 0
+        for i in (0, 1):
+            m.account(m.links[i].inbox, lag=0)
+    c = m.counters
+    assert (c.updates, c.rejected_gradients, c.frames, c.episodes) == (0, 0, 32, 2)
+    assert np.array_equal(m.params, before) and not m.monitor.updates  # no statistics to log either
+    m.monitor.close()

@@ -157,6 +157,12 @@ class Config:
     """ddqn: the probability of a uniform random action from --epsilon-frames on"""
     epsilon_frames: int = 1_000_000
     """ddqn: run frames (all workers') over which epsilon falls linearly from --epsilon-start to --epsilon-end"""
+    expert_beta: float = 0.0
+    """ddqn: at frame 0, the probability that a step's action is a3c.expert's, mapped onto the discrete actions,
+    instead of the learner's epsilon-greedy one (the DDQN + DAgger report's online imitation: the memory holds
+    the expert's driving and its rewards, which the learner's targets then read); 0: off"""
+    expert_frames: int = 1_000_000
+    """ddqn: run frames over which --expert-beta falls linearly to 0"""
 
     # Optimizer (rank 0)
     optimizer: Literal["rmsprop", "adam"] = "rmsprop"
@@ -247,6 +253,7 @@ class Config:
             "target_interval",
             "td_steps",
             "epsilon_frames",
+            "expert_frames",
         )
         for name in positive_int:
             if getattr(self, name) < 1:
@@ -321,7 +328,9 @@ class Config:
                 )
         if self.algo != "ddqn":
             return
-        for name in ("epsilon_start", "epsilon_end"):
+        if not self.expert_beta and self.expert_frames != DEFAULTS["expert_frames"]:
+            raise ConfigError("--expert-frames sets how long --expert-beta lasts, which is off: give --expert-beta too")
+        for name in ("epsilon_start", "epsilon_end", "expert_beta"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"{flag(name)} is a probability, in [0, 1]; got {getattr(self, name)}")
         if self.learning_starts < self.batch_size:
@@ -364,7 +373,7 @@ A3C_ONLY = (
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
-    "epsilon_start", "epsilon_end", "epsilon_frames",
+    "epsilon_start", "epsilon_end", "epsilon_frames", "expert_beta", "expert_frames",
 )  # fmt: skip
 
 # Options that had another name before, as config.json and the CLI may still give them: {old: now}.

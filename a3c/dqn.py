@@ -117,6 +117,11 @@ def epsilon(cfg, frames: int) -> float:
     return cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * done
 
 
+def expert_beta(cfg, frames: int) -> float:
+    """The probability of the expert's action at this many run frames: --expert-beta falling linearly to 0."""
+    return cfg.expert_beta * max(0.0, 1.0 - frames / cfg.expert_frames)
+
+
 def target_due(held: int | None, version: int, interval: int) -> bool:
     """Whether parameters of `version` replace a target network copied at version `held` (None: none yet):
     when a multiple of `interval` lies in (held, version]. Each worker then refreshes on the first parameters

@@ -17,7 +17,7 @@ import torch
 import envs
 from a3c import comm
 from a3c.config import Config, worker_seed
-from a3c.dqn import ReplayMemory, double_dqn_targets, epsilon, target_due, td_loss
+from a3c.dqn import ReplayMemory, double_dqn_targets, epsilon, expert_beta, target_due, td_loss
 from a3c.model import build_model, flatten_parameters, freeze_layers, num_parameters, shadow_model
 
 
@@ -39,6 +39,7 @@ class QStats(NamedTuple):
     replay_fill: float
     replay_ratio: float  # transitions sampled per env frame collected, over the worker's run so far
     target_age: float  # parameter versions since the target network was copied
+    expert_share: float  # of the steps since the last gradient, the fraction the expert chose (--expert-beta)
 
 
 class QWorker:
@@ -69,6 +70,12 @@ class QWorker:
         self.frames = 0  # the run's frame count, as the last parameters received were tagged with
         self.collected = self.sampled = 0  # this worker's env frames, and transitions its gradients used
         self.has_gradient = False
+        self.expert = self.action_set = None
+        if cfg.expert_beta:
+            from a3c.expert import DISCRETE, Expert
+
+            self.expert, self.action_set = Expert(DISCRETE), envs.ACTION_SETS[cfg.action_set]
+        self.expert_steps = self.steps = 0  # since the last gradient
 
     @property
     def env(self):
@@ -101,10 +108,15 @@ class QWorker:
         """([Steps], frames, finished episodes): up to --train-every epsilon-greedy steps into the memory,
         stopping at an episode's end."""
         cfg = self.cfg
-        eps = epsilon(cfg, self.frames)
+        eps, beta = epsilon(cfg, self.frames), expert_beta(cfg, self.frames) if self.expert else 0.0
         actions, frames, episodes, terminated = [], 0, [], False
         for _ in range(cfg.train_every):
-            if self.rng.random() < eps:
+            # the expert follows every step while it may be asked, so its steering dither stays its own
+            expert_action = self.expert_action() if beta > 0 else None
+            if expert_action is not None and self.rng.random() < beta:
+                action = expert_action
+                self.expert_steps += 1
+            elif self.rng.random() < eps:
                 action = int(self.rng.integers(self.n_actions))
             else:
                 with torch.no_grad():
@@ -113,6 +125,7 @@ class QWorker:
             self.memory.acted_on(action, float(reward) * cfg.reward_scale, bool(term))
             self.memory.observe(self.obs, first=False)
             actions.append(action)
+            self.steps += 1
             self.episode_steps += 1
             if term or truncated:
                 ep = info["episode"]
@@ -127,6 +140,12 @@ class QWorker:
         self.collected += frames
         return [Steps(np.array(actions), terminated)], frames, episodes
 
+    def expert_action(self) -> int:
+        """a3c.expert's discrete action for the env's state now (it reads the game, not the pixels)."""
+        if self.expert.env is None or self.expert.track is not self.env.unwrapped.track:  # a new episode's track
+            self.expert.reset(self.env)
+        return self.expert.discrete(self.action_set)
+
     def gradient(self, _steps) -> QStats:
         """Fill grad_msg.payload with the clipped gradient of the Huber TD loss on a minibatch; until the memory
         holds --learning-starts steps, no gradient (has_gradient False)."""
@@ -134,9 +153,11 @@ class QWorker:
         eps = epsilon(cfg, self.frames)
         fill = len(memory) / memory.capacity
         age = float(self.version - (self.target_version or 0))
+        share = self.expert_steps / max(self.steps, 1)
         self.has_gradient = len(memory) >= cfg.learning_starts
         if not self.has_gradient:
-            return QStats(0.0, 0.0, 0.0, 0.0, eps, fill, self.sampled / max(self.collected, 1), age)
+            return QStats(0.0, 0.0, 0.0, 0.0, eps, fill, self.sampled / max(self.collected, 1), age, share)
+        self.expert_steps = self.steps = 0
         index = memory.sample(cfg.batch_size, cfg.td_steps)
         returns, discount, terminal, nxt = memory.nstep(index, cfg.td_steps, cfg.gamma)
         next_obs = torch.from_numpy(memory.stacks(nxt))
@@ -157,4 +178,5 @@ class QWorker:
             fill,
             self.sampled / max(self.collected, 1),
             age,
+            share,
         )

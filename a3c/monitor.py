@@ -37,6 +37,7 @@ DDQN_TAGS = (
     "replay/fill",
     "replay/ratio",
     "q/target_age",
+    "q/expert_share",
 )
 
 

@@ -10,7 +10,7 @@ from gymnasium.wrappers import FrameStackObservation
 
 from a3c import comm
 from a3c.config import Config, ConfigError, auto_settings, parse_args
-from a3c.dqn import ReplayMemory, double_dqn_targets, epsilon, target_due, td_loss
+from a3c.dqn import ReplayMemory, double_dqn_targets, epsilon, expert_beta, target_due, td_loss
 
 
 def test_the_online_network_picks_the_action_and_the_target_network_values_it():
@@ -128,6 +128,13 @@ def test_epsilon_falls_linearly_over_its_frames_then_stays():
     assert [epsilon(cfg, f) for f in (0, 500_000, 1_000_000, 3_000_000)] == pytest.approx([1.0, 0.525, 0.05, 0.05])
 
 
+def test_the_experts_share_falls_linearly_to_zero():
+    cfg = Config(algo="ddqn", expert_beta=0.8, expert_frames=1_000_000)
+    assert [expert_beta(cfg, f) for f in (0, 250_000, 1_000_000, 2_000_000)] == pytest.approx([0.8, 0.6, 0.0, 0.0])
+    with pytest.raises(ConfigError, match="--expert-frames sets how long --expert-beta lasts"):
+        parse_args(["--algo", "ddqn", "--expert-frames", "5000"])
+
+
 def test_the_target_follows_the_first_parameters_at_or_past_each_multiple_of_the_interval():
     assert target_due(None, 7, 2000)
     assert target_due(1999, 2000, 2000) and target_due(2000, 4000, 2000)
@@ -176,3 +183,23 @@ def test_a_worker_sends_no_gradient_until_its_memory_fills_then_one_that_lowers_
     before = batch_loss()
     worker.params_msg.payload[:] -= 1e-3 * grad / np.linalg.norm(grad)  # a small step down the gradient
     assert batch_loss() < before
+
+
+def test_with_expert_beta_1_every_action_the_memory_holds_is_the_experts():
+    from a3c.dqn_worker import QWorker
+    from a3c.expert import DISCRETE, Expert
+    from envs import ACTION_SETS
+
+    cfg = Config(algo="ddqn", learning_starts=40, replay_capacity=200, train_every=1, expert_beta=1.0)
+    worker = QWorker(cfg, rank=2)
+    worker.params_msg.ints[comm.P_FRAMES] = 0
+    worker.received(0)
+    twin = Expert(DISCRETE)  # follows the same drive, so its dither state stays the same as the worker's expert
+    for _ in range(60):
+        if twin.env is None or twin.track is not worker.env.unwrapped.track:
+            twin.reset(worker.env)
+        expected = twin.discrete(ACTION_SETS[cfg.action_set])
+        steps, _, _ = worker.collect()
+        assert steps[0].actions.tolist() == [expected]
+        assert worker.memory.actions[(worker.memory.added - 2) % worker.memory.capacity] == expected
+    assert worker.gradient(steps).expert_share == 1.0

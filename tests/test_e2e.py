@@ -178,14 +178,17 @@ def test_init_from_refuses_what_cannot_start_the_run_in_one_line(mpirun, tmp_pat
         assert "Traceback" not in result.stderr and not (run_dir / "config.json").exists()
 
 
-DDQN_TAGS = {"losses/td_loss", "q/mean_q", "q/td_error", "q/epsilon", "replay/fill", "replay/ratio", "q/target_age"}
+DDQN_TAGS = {
+    "losses/td_loss", "q/mean_q", "q/td_error", "q/epsilon", "replay/fill", "replay/ratio", "q/target_age",
+    "q/expert_share",
+}  # fmt: skip
 
 
 def test_double_dqn_trains_resumes_and_is_scored_greedy_on_q(mpirun, tmp_path):
     run_dir = tmp_path / "ddqn"
     args = (
         f"--algo ddqn --total-frames 3000 --run-dir {run_dir} --log-interval 1 --seed 5 --learning-starts 100 "
-        "--replay-capacity 400 --target-interval 20 --epsilon-frames 4000"
+        "--replay-capacity 400 --target-interval 20 --epsilon-frames 4000 --expert-beta 0.5 --expert-frames 1500"
     ).split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
@@ -203,6 +206,8 @@ def test_double_dqn_trains_resumes_and_is_scored_greedy_on_q(mpirun, tmp_path):
     eps = [e.value for e in events.Scalars("q/epsilon")]
     assert eps == sorted(eps, reverse=True) and 1.0 > eps[-1] > 0.05  # linear over 4,000 frames of 3,000
     assert all(0 < e.value <= 1 for e in events.Scalars("replay/fill"))
+    share = [e.value for e in events.Scalars("q/expert_share")]
+    assert max(share) > 0.1 and share[-1] == 0.0  # the expert's share falls to 0 at 1,500 frames
     documented = (Path(__file__).parents[1] / "docs" / "monitoring.md").read_text()
     assert not {tag for tag in DDQN_TAGS if f"`{tag}`" not in documented}, "tags missing from docs/monitoring.md"
 

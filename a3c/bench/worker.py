@@ -4,6 +4,7 @@
     python -m a3c.bench.worker --action-repeat 4 --anchor-coef 0 1   # the cost of --anchor-coef
     python -m a3c.bench.worker --action-repeat 4 --limits            # against the sum of its parts
     python -m a3c.bench.worker --action-repeat 4 --envs-per-worker 1 4   # one env against four, batched
+    python -m a3c.bench.worker --action-repeat 4 --algo a3c ddqn         # A3C's worker against Double DQN's
 
 All settings run one after another in this process, so their ratios are comparable.
 """
@@ -17,17 +18,30 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0, envs_per_worker: int = 1) -> dict:
+def measure(
+    action_repeat: int, seconds: float, anchor_coef: float = 0.0, envs_per_worker: int = 1, algo: str = "a3c"
+) -> dict:
     import torch
 
+    from a3c import comm
     from a3c.config import Config
     from a3c.native import keep_freed_memory
     from a3c.worker import Rollout
 
     torch.set_num_threads(1)
     keep_freed_memory()  # as a3c.train's workers do
-    cfg = Config(action_repeat=action_repeat, anchor_coef=anchor_coef, envs_per_worker=envs_per_worker)
-    worker = Rollout(cfg, rank=1)
+    if algo == "ddqn":
+        from a3c.dqn_worker import QWorker
+
+        cfg = Config(algo="ddqn", action_repeat=action_repeat)
+        worker = QWorker(cfg, rank=1)
+        # late in a run: epsilon at its end, so the network picks almost every action; a full memory's sampling
+        worker.params_msg.ints[comm.P_FRAMES] = cfg.epsilon_frames
+        while len(worker.memory) < cfg.learning_starts:
+            worker.collect()
+    else:
+        cfg = Config(action_repeat=action_repeat, anchor_coef=anchor_coef, envs_per_worker=envs_per_worker)
+        worker = Rollout(cfg, rank=1)
     frames, collect_time, grad_time = 0, 0.0, 0.0
     env_time, rollouts = 0.0, 0
 
@@ -55,6 +69,7 @@ def measure(action_repeat: int, seconds: float, anchor_coef: float = 0.0, envs_p
         rollouts += 1
     total = collect_time + grad_time
     return {
+        "algo": algo,
         "action_repeat": action_repeat,
         "anchor_coef": anchor_coef,
         "envs_per_worker": envs_per_worker,
@@ -118,20 +133,24 @@ def main(argv=None) -> int:
     p.add_argument("--action-repeat", type=int, nargs="+", default=[1, 2, 4, 8])
     p.add_argument("--anchor-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
     p.add_argument("--envs-per-worker", type=int, nargs="+", default=[1], help="each value is one setting")
+    p.add_argument("--algo", nargs="+", default=["a3c"], choices=["a3c", "ddqn"], help="each value is one setting")
     p.add_argument("--limits", action="store_true", help="also time each part of a step alone, and their sum")
     args = p.parse_args(argv)
     if min(args.envs_per_worker) < 1:
         p.error(f"--envs-per-worker must be at least 1, got {min(args.envs_per_worker)}")
-    print(f"{'repeat':>6} {'anchor':>6} {'envs':>4} {'frames/s':>9} {'env':>6} {'act':>6} {'grad':>6}")
+    if "ddqn" in args.algo and (args.anchor_coef != [0.0] or args.envs_per_worker != [1]):
+        p.error("--anchor-coef and --envs-per-worker are A3C's: measure them without --algo ddqn")
+    print(f"{'algo':>5} {'repeat':>6} {'anchor':>6} {'envs':>4} {'frames/s':>9} {'env':>6} {'act':>6} {'grad':>6}")
     for k in args.action_repeat:
-        for coef in args.anchor_coef:
-            for count in args.envs_per_worker:
-                r = measure(k, args.seconds, coef, count)
-                print(
-                    f"{k:>6} {coef:>6g} {count:>4} {r['frames_per_s']:9.1f} {100 * r['env_share']:5.1f}% "
-                    f"{100 * r['forward_share']:5.1f}% {100 * r['gradient_share']:5.1f}%",
-                    flush=True,
-                )
+        for algo in args.algo:
+            for coef in args.anchor_coef:
+                for count in args.envs_per_worker:
+                    r = measure(k, args.seconds, coef, count, algo)
+                    print(
+                        f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {r['frames_per_s']:9.1f} {100 * r['env_share']:5.1f}% "
+                        f"{100 * r['forward_share']:5.1f}% {100 * r['gradient_share']:5.1f}%",
+                        flush=True,
+                    )
         if args.limits:
             q = parts(k, args.seconds)
             ms = {name: f"{1000 * q[name]:.3f}" for name in ("physics", "draw", "act", "learn")}

@@ -65,6 +65,10 @@ class Config:
     """env frames each agent action is held for; rewards are summed over them"""
     frame_stack: int = 4
     """grayscale frames stacked into one observation"""
+    colors: Literal["stock", "random"] = "stock"
+    """random: every training episode draws its grass, road and background colours at random (CarRacing's
+    domain_randomize), to learn features that do not depend on the look; evaluation is always on the stock
+    colours"""
     action_set: Literal["default", "stock5"] = "default"
     """discrete actions: default = accelerate, brake, left, right; stock5 = gymnasium's discrete CarRacing set"""
 
@@ -401,6 +405,7 @@ PREDATED = {
     "kl_target": 0.0,
     "critic_warmup": 0,
     "algo": "a3c",
+    "colors": "stock",
 }
 
 

@@ -24,7 +24,7 @@ from a3c.loss import nstep_returns
 # depend on. The checkpoint it writes holds a Config with these and the defaults for the rest.
 CONFIG_OPTIONS = (
     "run_dir", "seed", "env_id", "action_repeat", "frame_stack", "action_set", "model", "hidden_size",
-    "activation", "norm", "torso", "gamma", "reward_scale", "value_coef",
+    "activation", "norm", "torso", "gamma", "reward_scale", "value_coef", "colors",
 )  # fmt: skip
 EPISODE_FRAMES = 1000  # CarRacing's time limit, in frames
 

@@ -112,16 +112,18 @@ def make_env(
     video_dir: str | None = None,
     video_episodes: int = 3,
     policy: str = "categorical",
+    domain_randomize: bool = False,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
-    own (steer, gas, brake), as a3c.expert drives."""
+    own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
+    every reset."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
         fast = env_id == FAST_ID
         kwargs = {"action_repeat": action_repeat} if fast else {}
-        env = gym.make(env_id, continuous=True, render_mode=render, **kwargs)
+        env = gym.make(env_id, continuous=True, render_mode=render, domain_randomize=domain_randomize, **kwargs)
         if video_dir:
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
         env = EpisodeFrames(env)
@@ -140,6 +142,7 @@ def make_env(
 
 def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("policy", getattr(cfg, "policy", "categorical"))
+    kwargs.setdefault("domain_randomize", getattr(cfg, "colors", "stock") == "random")
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

@@ -110,3 +110,17 @@ def test_grayscale_is_gymnasiums_for_every_colour():
     frame = np.random.default_rng(0).integers(0, 256, (3, 96, 96), dtype=np.uint8).transpose(2, 1, 0)
     assert np.array_equal(ours.observation(frame), theirs.observation(frame))
     base.close()
+
+
+def test_random_colors_draw_new_colours_every_training_episode_and_evaluation_keeps_stocks():
+    cfg = Config(colors="random")
+    env = envs.make_env_from_config(cfg)()
+    looks = []
+    for seed in (1, 2):
+        obs, _ = env.reset(seed=seed)
+        looks.append((tuple(env.unwrapped.grass_color), tuple(env.unwrapped.road_color)))
+    assert env.unwrapped.domain_randomize and looks[0] != looks[1]
+    stock = envs.make_env_from_config(Config())()
+    stock.reset(seed=1)
+    assert tuple(stock.unwrapped.grass_color) == (102, 230, 102)  # gymnasium's fixed green
+    assert not make_eval_env(cfg).unwrapped.domain_randomize

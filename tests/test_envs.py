@@ -117,7 +117,7 @@ def test_random_colors_draw_new_colours_every_training_episode_and_evaluation_ke
     env = envs.make_env_from_config(cfg)()
     looks = []
     for seed in (1, 2):
-        obs, _ = env.reset(seed=seed)
+        env.reset(seed=seed)
         looks.append((tuple(env.unwrapped.grass_color), tuple(env.unwrapped.road_color)))
     assert env.unwrapped.domain_randomize and looks[0] != looks[1]
     stock = envs.make_env_from_config(Config())()

@@ -306,6 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as a3c.train's ranks: subnormal optimizer state steps 16x slower
     if world.rank != 0:
         return run_worker(cfg, options, world, stop)
     from pathlib import Path

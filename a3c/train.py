@@ -50,6 +50,20 @@ def checked_checkpoint(path, cfg, option: str, against: str) -> dict:
     return state
 
 
+def configure_rank() -> None:
+    """What every rank sets before it builds a network: one thread, freed memory kept, subnormals flushed."""
+    import torch
+
+    from a3c.native import keep_freed_memory
+
+    torch.set_num_threads(1)
+    keep_freed_memory()
+    # RMSProp's square averages of weights that hardly ever get a gradient decay into float32's subnormal
+    # range, where every multiply costs about a hundred times a normal one: late in a run that made rank 0's
+    # step 16 times slower (runs/EXPERIMENTS.md, "subnormal square averages"). Flushed to 0, they step as 0.
+    torch.set_flush_denormal(True)
+
+
 def prepare(argv: list[str], world_size: int):
     """Rank 0's checks before any worker starts: (config, checkpoint state or None, changes on resume)."""
     cfg = config.parse_args(argv)
@@ -111,12 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(error)
     cfg = config.Config.from_dict(data)
 
-    import torch
-
-    from a3c.native import keep_freed_memory
-
-    torch.set_num_threads(1)
-    keep_freed_memory()
+    configure_rank()
     if world.rank != 0:
         from a3c.worker import run_worker
 

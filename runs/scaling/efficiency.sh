@@ -19,4 +19,5 @@ S=runs/scaling
   --run w2-lrreturn400-seed2=$S/w2-lrreturn400-seed2 \
   --run w2-envs4-seed2=$S/w2-envs4-seed2 --run w2-envs4-seed3=$S/w2-envs4-seed3 \
   --run w2-kltarget0.001-seed2=$S/w2-kltarget0.001-seed2 --run w2-kltarget0.003-seed2=$S/w2-kltarget0.003-seed2 \
+  --run w16-kltarget0.003const-seed1=$S/w16-kltarget0.003-constant-seed1 \
   --targets 100 200 300 500 700 800 --drop-after 700 --out $S/efficiency.png --json $S/efficiency.json "$@"

@@ -120,6 +120,11 @@ class Config:
     returns; 0: off"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
+    critic_torso_scale: float = 1.0
+    """in [0, 1]: the value loss's gradient is multiplied by this where it enters the features the policy
+    head also reads (the shared torso and dense layer); the value head's own weights still learn at full
+    weight. Below 1 a spike in the value error moves the policy's features less (the policy's own gradient
+    is untouched); 1: the A3C paper's shared loss"""
     advantage_clip: float = 0.0
     """> 0: the advantages in the policy term are clipped to within this of 0, in training-reward units (after
     --advantage-norm's division), so that one surprising return (the -100 for leaving the playfield) pushes the
@@ -282,6 +287,10 @@ class Config:
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
         if self.freeze != "none" and not self.init_from:
             raise ConfigError(f"--freeze {self.freeze} keeps --init-from's weights; give --init-from CHECKPOINT")
+        if not 0 <= self.critic_torso_scale <= 1:
+            raise ConfigError(f"--critic-torso-scale must be in [0, 1], got {self.critic_torso_scale}")
+        if self.critic_torso_scale != 1 and self.torso == "separate":
+            raise ConfigError("--critic-torso-scale scales the value gradient into the shared torso: it needs --torso shared")
         if self.freeze != "none" and self.torso == "separate":
             raise ConfigError("--freeze conv needs --torso shared (the separate critic torso is not frozen)")
         if self.envs_per_worker > MAX_ENVS_PER_WORKER:
@@ -373,7 +382,7 @@ class Config:
 A3C_ONLY = (
     "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
     "anchor_slack", "kl_limit", "kl_target", "critic_warmup", "value_coef", "advantage_clip", "value_huber",
-    "advantage_norm", "policy", "torso",
+    "advantage_norm", "policy", "torso", "critic_torso_scale",
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
@@ -404,6 +413,7 @@ PREDATED = {
     "kl_limit": 0.0,
     "kl_target": 0.0,
     "critic_warmup": 0,
+    "critic_torso_scale": 1.0,
     "algo": "a3c",
     "colors": "stock",
 }

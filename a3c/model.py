@@ -88,6 +88,19 @@ def features(obs_shape, model: str, hidden_size: int, act, norm: str) -> tuple[n
     return torso, nn.Sequential(*dense, act())
 
 
+class ScaleGradient(torch.autograd.Function):
+    """The identity forward, bit for bit; backward multiplies the gradient by a constant."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, scale: float) -> torch.Tensor:
+        ctx.scale = scale
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return grad * ctx.scale, None
+
+
 class ActorCritic(nn.Module):
     """Conv torso, one dense layer, a softmax policy head and a linear value head; with torso="separate" the
     value head has a torso and dense layer of its own."""
@@ -117,6 +130,8 @@ class ActorCritic(nn.Module):
         # Small policy weights start the policy near uniform, so early exploration is not biased.
         self.actor = orthogonal(nn.Linear(hidden_size, n_actions * (2 if policy == "beta" else 1)), 0.01)
         self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
+        # --critic-torso-scale: the factor on the value error's gradient where it enters the shared features
+        self.critic_torso_scale = 1.0
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 frames in [0, 255] -> (policy logits, state value)."""
@@ -124,7 +139,12 @@ class ActorCritic(nn.Module):
         # results are the same up to float rounding (tests/test_model.py)
         x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
         h = self.dense(self.torso(x))
-        h_value = h if self.critic_features is None else self.critic_features(x)
+        if self.critic_features is not None:
+            h_value = self.critic_features(x)
+        elif self.critic_torso_scale != 1.0 and torch.is_grad_enabled():
+            h_value = ScaleGradient.apply(h, self.critic_torso_scale)
+        else:
+            h_value = h
         return self.actor(h), self.critic(h_value).squeeze(-1)
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
@@ -167,9 +187,11 @@ class QNetwork(nn.Module):
 def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic | QNetwork:
     if getattr(cfg, "algo", "a3c") == "ddqn":
         return QNetwork(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm)
-    return ActorCritic(
+    model = ActorCritic(
         obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy
     )
+    model.critic_torso_scale = getattr(cfg, "critic_torso_scale", 1.0)
+    return model
 
 
 def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray) -> None:

@@ -59,6 +59,11 @@ def test_cli_sets_fields():
         (["--lr-return-start", "-1"], "--lr-return-start"),
         (["--lr-return-floor", "0"], "--lr-return-floor"),
         (["--lr-return-floor", "1.5"], "--lr-return-floor"),
+        (["--critic-torso-scale", "1.5"], "--critic-torso-scale"),
+        (["--critic-torso-scale", "-0.1"], "--critic-torso-scale"),
+        (["--critic-torso-scale", "nan"], "--critic-torso-scale"),
+        (["--critic-torso-scale", "0.5", "--torso", "separate"], "--critic-torso-scale"),
+        (["--algo", "ddqn", "--critic-torso-scale", "0.5"], "--critic-torso-scale"),
     ],
 )
 def test_nonsense_is_refused_naming_the_option(argv, option):

@@ -301,3 +301,33 @@ def test_a_separate_torso_keeps_the_value_error_out_of_the_policys_features():
             assert num_parameters(model) == 2 * num_parameters(ActorCritic((4, 48, 48), 4, hidden_size=16)) - (
                 16 * 4 + 4 + 16 + 1
             )  # two torsos and dense layers, one of each head
+
+
+def test_critic_torso_scale_shrinks_only_the_value_errors_gradient_into_the_shared_features():
+    """--critic-torso-scale 0.25: the outputs are the same bits; on the shared torso and dense layer the value
+    loss's gradient is a quarter of the unscaled one (0.25 is a power of 2, so exactly), the policy loss's is
+    unchanged, and the value head's own gradient is unchanged; at 0 the features learn from the policy alone."""
+    from a3c.model import build_model
+
+    obs = torch.randint(0, 256, (3, 4, 48, 48), dtype=torch.uint8)
+
+    def grads(scale, head):
+        torch.manual_seed(0)
+        model = build_model(Config(hidden_size=16, critic_torso_scale=scale), (4, 48, 48), 4)
+        out = model(obs)
+        out[head].pow(2).sum().backward()
+        shared = torch.cat([p.grad.flatten() for p in [*model.torso.parameters(), *model.dense.parameters()]])
+        head_grad = torch.cat([p.grad.flatten() for p in model.critic.parameters()]) if head == 1 else None
+        return out, shared, head_grad
+
+    (logits1, value1), shared_value1, critic1 = grads(1.0, 1)
+    (logits4, value4), shared_value4, critic4 = grads(0.25, 1)
+    assert torch.equal(logits1, logits4) and torch.equal(value1, value4)
+    assert shared_value1.abs().sum() > 0
+    assert torch.equal(shared_value4, shared_value1 * 0.25)
+    assert torch.equal(critic4, critic1)
+    _, shared_policy1, _ = grads(1.0, 0)
+    _, shared_policy4, _ = grads(0.25, 0)
+    assert torch.equal(shared_policy4, shared_policy1)
+    _, shared_value0, _ = grads(0.0, 1)
+    assert not shared_value0.any()

@@ -290,7 +290,9 @@ class Config:
         if not 0 <= self.critic_torso_scale <= 1:
             raise ConfigError(f"--critic-torso-scale must be in [0, 1], got {self.critic_torso_scale}")
         if self.critic_torso_scale != 1 and self.torso == "separate":
-            raise ConfigError("--critic-torso-scale scales the value gradient into the shared torso: it needs --torso shared")
+            raise ConfigError(
+                "--critic-torso-scale scales the value gradient into the shared torso: it needs --torso shared"
+            )
         if self.freeze != "none" and self.torso == "separate":
             raise ConfigError("--freeze conv needs --torso shared (the separate critic torso is not frozen)")
         if self.envs_per_worker > MAX_ENVS_PER_WORKER:

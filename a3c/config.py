@@ -113,6 +113,10 @@ class Config:
     """nats; > 0: rank 0 scales the lr down (never up past --lr-schedule's) so that the KL divergence the
     workers predict for a full step, on their rollouts' states, stays near this in geometric mean: the step
     then shrinks as the policy turns near-deterministic, where the same lr moves it most (a3c/trust.py); 0: off"""
+    kl_target_start: float = 0.0
+    """--kl-target acts only once the best moving average of returns has reached this (until then its lr
+    factor stays 1, as without it): the run learns at the schedule's lr while the policy is still spread out,
+    and its step is bounded once it drives, where the collapses come; 0: from the first gradient"""
     critic_warmup: int = 0
     """frames at the start of a run during which the workers send only the critic's part of their gradient
     (the value head, and the critic's own torso with --torso separate), so the policy stays as it was while the
@@ -297,6 +301,10 @@ class Config:
             raise ConfigError("--freeze conv needs --torso shared (the separate critic torso is not frozen)")
         if self.envs_per_worker > MAX_ENVS_PER_WORKER:
             raise ConfigError(f"--envs-per-worker must be at most {MAX_ENVS_PER_WORKER}, got {self.envs_per_worker}")
+        if not 0 <= self.kl_target_start < LAP_RETURN:
+            raise ConfigError(f"--kl-target-start must be in [0, {LAP_RETURN:g}), got {self.kl_target_start}")
+        if self.kl_target_start and not self.kl_target:
+            raise ConfigError("--kl-target-start sets when --kl-target acts, which is off: give --kl-target too")
         if not 0 <= self.lr_return_start < LAP_RETURN:
             raise ConfigError(f"--lr-return-start must be in [0, {LAP_RETURN:g}), got {self.lr_return_start}")
         if not 0 < self.lr_return_floor <= 1:
@@ -383,7 +391,7 @@ class Config:
 # Options that only one algorithm reads: given to the other, they are refused (Config.check_algo_options).
 A3C_ONLY = (
     "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
-    "anchor_slack", "kl_limit", "kl_target", "critic_warmup", "value_coef", "advantage_clip", "value_huber",
+    "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip", "value_huber",
     "advantage_norm", "policy", "torso", "critic_torso_scale",
 )  # fmt: skip
 DDQN_ONLY = (
@@ -414,6 +422,7 @@ PREDATED = {
     "freeze": "none",
     "kl_limit": 0.0,
     "kl_target": 0.0,
+    "kl_target_start": 0.0,
     "critic_warmup": 0,
     "critic_torso_scale": 1.0,
     "algo": "a3c",

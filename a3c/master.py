@@ -58,7 +58,7 @@ class Master(Modes):
 
         self.counters = Counters()
         self.guard = Guard(cfg.return_window, cfg.collapse_drop, cfg.max_rollbacks)
-        self.kl_scale = KLScale(cfg.kl_target)
+        self.kl_scale = KLScale(cfg.kl_target, cfg.kl_target_start)
         returns = self.restore(resume) if resume is not None else []
         self.start_frame = self.counters.frames
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -119,7 +119,7 @@ class Master(Modes):
             c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
             if int(msg.ints[comm.G_STATUS]) == comm.STATUS_OK:  # a filling replay memory has nothing to report
                 self.monitor.record_update(msg.header[comm.G_STATS], lag)
-                self.kl_scale.update(float(msg.header[comm.G_KL_PREDICTED]))
+                self.kl_scale.update(float(msg.header[comm.G_KL_PREDICTED]), self.guard.best_return)
             for ret, length in msg.episodes():
                 c.episodes += 1
                 self.monitor.record_episode(ret, length, c.frames)

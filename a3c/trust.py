@@ -100,16 +100,17 @@ class KLScale:
     RATE = 0.01  # per gradient, in log units per nat-ratio: a KL 10x the target shrinks the lr 3x in 100 updates
     FLOOR = 1e-3
 
-    def __init__(self, target: float):
-        self.target, self.log_scale = target, 0.0
+    def __init__(self, target: float, start: float = 0.0):
+        self.target, self.start, self.log_scale = target, start, 0.0
 
     @property
     def scale(self) -> float:
         return float(np.exp(self.log_scale))
 
-    def update(self, kl: float) -> None:
-        """Fold in one gradient's predicted KL (made at the lr it was sent with, so at the current scale)."""
-        if not self.target or not np.isfinite(kl) or kl <= 0:
+    def update(self, kl: float, best_return: float = float("inf")) -> None:
+        """Fold in one gradient's predicted KL (made at the lr it was sent with, so at the current scale);
+        nothing while the best moving average `best_return` is below --kl-target-start."""
+        if not self.target or not np.isfinite(kl) or kl <= 0 or best_return < self.start:
             return
         # the KL of a small step grows with the square of its size: half the log ratio moves the step to the target
         step = self.log_scale + self.RATE * 0.5 * (np.log(self.target) - np.log(kl))

@@ -179,6 +179,23 @@ def test_the_lr_factor_follows_the_predicted_kl_by_hand():
     assert KLScale(0.01).scale == 1.0 and KLScale(0.0).scale == 1.0
 
 
+def test_the_lr_factor_waits_for_the_best_moving_average_to_reach_the_start():
+    from a3c.trust import KLScale
+
+    control = KLScale(target=0.001, start=700.0)
+    for best in (-float("inf"), 0.0, 699.9):
+        control.update(1.0, best)
+    assert control.scale == 1.0  # below the start: the schedule's lr, as without a target
+    control.update(1.0, 700.0)  # a KL 1000x the target: log(1000) / 2 * 0.01 off the log factor
+    assert control.scale == pytest.approx(math.exp(-0.005 * math.log(1000)), rel=1e-12)
+    assert KLScale(0.001).start == 0.0
+    with pytest.raises(ConfigError, match="--kl-target-start"):
+        Config(kl_target_start=700.0).validate()
+    with pytest.raises(ConfigError, match="--kl-target-start"):
+        Config(kl_target=0.001, kl_target_start=1000.0).validate()
+    Config(kl_target=0.001, kl_target_start=700.0).validate()
+
+
 def test_a_worker_with_only_a_target_predicts_and_sends_the_gradient_as_it_is(monkeypatch):
     from a3c import comm
     from tests.test_returns import scripted_rollout

@@ -110,7 +110,7 @@ class KLScale:
     def update(self, kl: float, best_return: float = float("inf")) -> None:
         """Fold in one gradient's predicted KL (made at the lr it was sent with, so at the current scale);
         nothing while the best moving average `best_return` is below --kl-target-start."""
-        if not self.target or not np.isfinite(kl) or kl <= 0 or best_return < self.start:
+        if not self.target or not np.isfinite(kl) or kl <= 0 or (self.start and best_return < self.start):
             return
         # the KL of a small step grows with the square of its size: half the log ratio moves the step to the target
         step = self.log_scale + self.RATE * 0.5 * (np.log(self.target) - np.log(kl))

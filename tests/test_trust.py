@@ -188,7 +188,9 @@ def test_the_lr_factor_waits_for_the_best_moving_average_to_reach_the_start():
     assert control.scale == 1.0  # below the start: the schedule's lr, as without a target
     control.update(1.0, 700.0)  # a KL 1000x the target: log(1000) / 2 * 0.01 off the log factor
     assert control.scale == pytest.approx(math.exp(-0.005 * math.log(1000)), rel=1e-12)
-    assert KLScale(0.001).start == 0.0
+    from_the_start = KLScale(0.001)  # no start: it acts before any episode has ended (best -inf)
+    from_the_start.update(1.0, -float("inf"))
+    assert from_the_start.scale == pytest.approx(math.exp(-0.005 * math.log(1000)), rel=1e-12)
     with pytest.raises(ConfigError, match="--kl-target-start"):
         Config(kl_target_start=700.0).validate()
     with pytest.raises(ConfigError, match="--kl-target-start"):

@@ -1,12 +1,15 @@
-"""A3C against Stable-Baselines3's A2C on this machine: same wall-clock budget, observations, actions, test seeds.
+"""A3C against Stable-Baselines3's A2C (and this project's Double DQN) on this machine: the same wall-clock
+budget, observations, actions and test seeds.
 
     pip install -e '.[bench]'
     python -m a3c.bench.sb3 --minutes 60 --episodes 100 --out runs/sb3-vs-a3c
+    python -m a3c.bench.sb3 --minutes 60 --methods a3c ddqn --out runs/ddqn-vs-a3c   # no SB3 needed
 
 One method after the other, never both at once, so each has every core:
 
 - A3C: `./mpirun.sh` (cores + 1 ranks, the default config, so its 6 M-frame budget and linear lr decay) in its
   own run folder; if the clock runs out first it is stopped with SIGTERM (the orderly stop, which writes last.pt);
+- DDQN: the same with `./mpirun.sh --algo ddqn` and its defaults; scored greedy on Q;
 - SB3 A2C with its default hyperparameters: a SubprocVecEnv of one env per core, each env exactly what an A3C
   worker steps (FastCarRacing, the 4 discrete actions, repeat 4, grayscale, 4 frames stacked, the training
   reward ×0.1), stopped by a callback when the budget is up.
@@ -35,12 +38,12 @@ from a3c.evaluate import DEFAULT_SEED, actor, make_eval_env, run_episode, summar
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def run_a3c(out: Path, seconds: float, cores: int) -> dict:
-    run_dir = out / "a3c"
+def run_a3c(out: Path, seconds: float, cores: int, algo: str = "a3c") -> dict:
+    run_dir = out / algo
     cmd = [str(ROOT / "mpirun.sh"), "-n", str(cores + 1), "--run-dir", str(run_dir)]
-    cmd += ["--log-interval", "30"]
+    cmd += ["--log-interval", "30"] + (["--algo", algo] if algo != "a3c" else [])
     env = mpi_environment()
-    with open(out / "a3c.log", "w") as log:
+    with open(out / f"{algo}.log", "w") as log:
         start = time.monotonic()
         job = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         while time.monotonic() - start < seconds and job.poll() is None:
@@ -50,7 +53,7 @@ def run_a3c(out: Path, seconds: float, cores: int) -> dict:
             job.send_signal(signal.SIGTERM)
         rc = job.wait(timeout=120)
     if rc not in (0, 143):
-        raise RuntimeError(f"A3C run failed with exit code {rc}; see {out / 'a3c.log'}")
+        raise RuntimeError(f"{algo} run failed with exit code {rc}; see {out / (algo + '.log')}")
     result = json.loads((run_dir / "summary.json").read_text())
     return {
         "frames": result["frames"],
@@ -135,29 +138,45 @@ def sb3_policy(path: Path):
     return lambda obs: model.predict(obs, deterministic=True)[0]
 
 
+# --methods: the table's name for each, and how to load what it trained as a greedy policy
+METHODS = {
+    "a3c": ("A3C (this project)", a3c_policy),
+    "ddqn": ("DDQN (this project)", a3c_policy),
+    "sb3": ("SB3 A2C", sb3_policy),
+}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="a3c.bench.sb3", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=60.0, help="wall-clock training budget of each method")
     p.add_argument("--episodes", type=int, default=100, help="test episodes for each method")
     p.add_argument("--cores", type=int, default=os.cpu_count(), help="A3C workers and SB3 envs")
     p.add_argument("--seed", type=int, default=1, help="SB3's seed (A3C uses its default config)")
-    p.add_argument("--out", type=Path, default=Path("runs/sb3-vs-a3c"), help="a new folder for both runs")
+    p.add_argument("--out", type=Path, default=Path("runs/sb3-vs-a3c"), help="a new folder for the runs")
+    p.add_argument(
+        "--methods", nargs="+", choices=list(METHODS), default=["a3c", "sb3"], help="which to train, in this order"
+    )
     args = p.parse_args(argv)
     if args.minutes <= 0 or args.episodes < 1 or args.cores < 1:
         p.error("--minutes must be > 0, --episodes and --cores >= 1")
     if args.out.exists() and any(args.out.iterdir()):
         p.error(f"--out {args.out} is not empty; choose a new folder")
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        p.error("needs Stable-Baselines3: pip install -e '.[bench]'")
+    if "sb3" in args.methods:
+        try:
+            import stable_baselines3  # noqa: F401
+        except ImportError:
+            p.error("--methods sb3 needs Stable-Baselines3: pip install -e '.[bench]'")
     args.out.mkdir(parents=True, exist_ok=True)
     seconds = 60 * args.minutes
     rows = {}
-    for name, train, policy in (
-        ("A3C (this project)", lambda: run_a3c(args.out, seconds, args.cores), a3c_policy),
-        ("SB3 A2C", lambda: run_sb3(args.out, seconds, args.cores, args.seed), sb3_policy),
-    ):
+    trainers = {
+        "a3c": lambda: run_a3c(args.out, seconds, args.cores),
+        "ddqn": lambda: run_a3c(args.out, seconds, args.cores, "ddqn"),
+        "sb3": lambda: run_sb3(args.out, seconds, args.cores, args.seed),
+    }
+    for method in dict.fromkeys(args.methods):
+        name, policy = METHODS[method]
+        train = trainers[method]
         print(f"{name}: training for {args.minutes:g} min ...", flush=True)
         trained = train()
         scored = score(policy(trained["model"]), args.episodes, DEFAULT_SEED)

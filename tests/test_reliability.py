@@ -124,6 +124,9 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
 
     first = train(split, "--total-frames", "4000")
     first.wait_for_frames(1000)
+    # one more log point, so that the first part has logged a point below the frame it will stop at however
+    # fast the machine (on a fast one its first point can already be past 1000)
+    first.wait_for_frames(first.frames() + 1)
     os.kill(first.proc.pid, signal.SIGUSR1)  # what mpirun.sh sends on Ctrl-C; mpirun forwards it
     assert first.wait(timeout=30) == 128 + signal.SIGUSR1, first.output[-3000:]
     stopped = checkpoint.load(split / "checkpoints" / "last.pt")

@@ -391,8 +391,8 @@ class Config:
 # Options that only one algorithm reads: given to the other, they are refused (Config.check_algo_options).
 A3C_ONLY = (
     "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
-    "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip", "value_huber",
-    "advantage_norm", "policy", "torso", "critic_torso_scale",
+    "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip",
+    "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale",
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",

@@ -115,10 +115,12 @@ class ActorCritic(nn.Module):
         norm: str = "none",
         torso: str = "shared",
         policy: str = "categorical",
+        critic_torso_scale: float = 1.0,
     ):
-        """n_actions: the discrete actions, or with policy="beta" the action's dimensions."""
+        """n_actions: the discrete actions, or with policy="beta" the action's dimensions; critic_torso_scale:
+        the factor on the value error's gradient where it enters the shared features (--critic-torso-scale)."""
         super().__init__()
-        self.policy = policy
+        self.policy, self.critic_torso_scale = policy, critic_torso_scale
         self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
         # separate: the value head reads features of its own, which the value error's gradient cannot move
         # under the policy (both parameter sets still travel in one flat buffer)
@@ -130,8 +132,6 @@ class ActorCritic(nn.Module):
         # Small policy weights start the policy near uniform, so early exploration is not biased.
         self.actor = orthogonal(nn.Linear(hidden_size, n_actions * (2 if policy == "beta" else 1)), 0.01)
         self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
-        # --critic-torso-scale: the factor on the value error's gradient where it enters the shared features
-        self.critic_torso_scale = 1.0
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 frames in [0, 255] -> (policy logits, state value)."""
@@ -141,7 +141,7 @@ class ActorCritic(nn.Module):
         h = self.dense(self.torso(x))
         if self.critic_features is not None:
             h_value = self.critic_features(x)
-        elif self.critic_torso_scale != 1.0 and torch.is_grad_enabled():
+        elif self.critic_torso_scale != 1.0:
             h_value = ScaleGradient.apply(h, self.critic_torso_scale)
         else:
             h_value = h
@@ -187,11 +187,10 @@ class QNetwork(nn.Module):
 def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic | QNetwork:
     if getattr(cfg, "algo", "a3c") == "ddqn":
         return QNetwork(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm)
-    model = ActorCritic(
-        obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy
-    )
-    model.critic_torso_scale = getattr(cfg, "critic_torso_scale", 1.0)
-    return model
+    return ActorCritic(
+        obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy,
+        cfg.critic_torso_scale,
+    )  # fmt: skip
 
 
 def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray) -> None:

@@ -38,7 +38,8 @@ from a3c.evaluate import DEFAULT_SEED, actor, make_eval_env, run_episode, summar
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def run_a3c(out: Path, seconds: float, cores: int, algo: str = "a3c") -> dict:
+def run_project(out: Path, seconds: float, cores: int, algo: str) -> dict:
+    """`./mpirun.sh [--algo ALGO]` in out/ALGO, stopped with SIGTERM when the clock runs out."""
     run_dir = out / algo
     cmd = [str(ROOT / "mpirun.sh"), "-n", str(cores + 1), "--run-dir", str(run_dir)]
     cmd += ["--log-interval", "30"] + (["--algo", algo] if algo != "a3c" else [])
@@ -123,7 +124,7 @@ def score(act, episodes: int, seed: int) -> dict:
     return summarize(returns, lengths, seed, Path("-"), "greedy", env.unwrapped.spec.id)
 
 
-def a3c_policy(path: Path):
+def checkpoint_policy(path: Path):
     from a3c.checkpoint import load_model
 
     _, model, _ = load_model(path)
@@ -140,8 +141,8 @@ def sb3_policy(path: Path):
 
 # --methods: the table's name for each, and how to load what it trained as a greedy policy
 METHODS = {
-    "a3c": ("A3C (this project)", a3c_policy),
-    "ddqn": ("DDQN (this project)", a3c_policy),
+    "a3c": ("A3C (this project)", checkpoint_policy),
+    "ddqn": ("DDQN (this project)", checkpoint_policy),
     "sb3": ("SB3 A2C", sb3_policy),
 }
 
@@ -169,16 +170,13 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     seconds = 60 * args.minutes
     rows = {}
-    trainers = {
-        "a3c": lambda: run_a3c(args.out, seconds, args.cores),
-        "ddqn": lambda: run_a3c(args.out, seconds, args.cores, "ddqn"),
-        "sb3": lambda: run_sb3(args.out, seconds, args.cores, args.seed),
-    }
     for method in dict.fromkeys(args.methods):
         name, policy = METHODS[method]
-        train = trainers[method]
         print(f"{name}: training for {args.minutes:g} min ...", flush=True)
-        trained = train()
+        if method == "sb3":
+            trained = run_sb3(args.out, seconds, args.cores, args.seed)
+        else:
+            trained = run_project(args.out, seconds, args.cores, method)
         scored = score(policy(trained["model"]), args.episodes, DEFAULT_SEED)
         rows[name] = {
             "frames": trained["frames"],

@@ -201,6 +201,12 @@ class Config:
     """rmsprop: bound on each weight's step, in units of the lr (|g| / (sqrt(v) + eps) at most this); a weight
     whose gradient is suddenly far above its running average otherwise moves by up to 1/sqrt(1 - alpha) = 10
     lr at once; 0 = no bound"""
+    conv_lr_scale: float = 1.0
+    """the conv torso's step (with --torso separate, the policy's), as a fraction of the one the optimizer
+    takes with the lr: RMSProp moves each
+    weight by about the lr whatever its gradient's size, and a first-layer weight is shared by every position
+    of every frame, so 0.5% of the weights make most of a step's change of the policy (runs/EXPERIMENTS.md,
+    runs/scaling/layer_kl.py); 1: one lr for all"""
 
     # Model
     model: Literal["a3c", "nature"] = "a3c"
@@ -221,6 +227,11 @@ class Config:
     """layer: LayerNorm on the dense layer's pre-activations, so each observation's 256 inputs to the
     nonlinearity have mean 0 and about half of them fire whatever one update did to the weights; none: plain
     dense layer"""
+    pixel_center: float = 0.0
+    """subtracted from every pixel once scaled to [0, 1], before the first conv layer. RMSProp moves each weight
+    by about the lr, so a layer moves its outputs by about the lr times the L1 mass of its inputs when its
+    gradient's signs agree across them, and for inputs that are never negative they do: all-positive pixels
+    make the first layer's step the largest move of the policy (runs/EXPERIMENTS.md). 0.5 centres them"""
 
     # Parallelism (rank 0)
     mode: Literal["async", "sync", "merge"] = "async"
@@ -277,6 +288,7 @@ class Config:
             )
         positive = (
             "max_grad_norm", "reward_scale", "checkpoint_interval", "log_interval", "optim_eps", "anchor_horizon",
+            "conv_lr_scale",
         )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
@@ -297,6 +309,8 @@ class Config:
             raise ConfigError(
                 "--critic-torso-scale scales the value gradient into the shared torso: it needs --torso shared"
             )
+        if self.freeze != "none" and self.conv_lr_scale != 1:
+            raise ConfigError("--conv-lr-scale scales a step --freeze conv never takes: give one of them")
         if self.freeze != "none" and self.torso == "separate":
             raise ConfigError("--freeze conv needs --torso shared (the separate critic torso is not frozen)")
         if self.envs_per_worker > MAX_ENVS_PER_WORKER:
@@ -425,6 +439,8 @@ PREDATED = {
     "kl_target_start": 0.0,
     "critic_warmup": 0,
     "critic_torso_scale": 1.0,
+    "pixel_center": 0.0,
+    "conv_lr_scale": 1.0,
     "algo": "a3c",
     "colors": "stock",
 }

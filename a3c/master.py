@@ -49,6 +49,9 @@ class Master(Modes):
         self.frozen = frozen_size(self.model, cfg.freeze)
         self.trainable = self.flat[self.frozen :]
         self.optimizer = make_optimizer(cfg, [self.trainable])
+        # --conv-lr-scale: the conv weights before each step (they lead the flat vector, as --freeze's do)
+        conv = frozen_size(self.model, "conv")
+        self.conv_before = torch.empty(conv) if cfg.conv_lr_scale != 1 else None
         self.links = [comm.WorkerLink(world, rank, n) for rank in range(1, world.size)]
         self.link_grads = [torch.from_numpy(link.inbox.payload) for link in self.links]
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average

@@ -66,6 +66,15 @@ def greedy_action(out: torch.Tensor, policy: str = "categorical") -> torch.Tenso
     return out.argmax(-1)
 
 
+def scaled_pixels(obs: torch.Tensor, center: float = 0.0) -> torch.Tensor:
+    """uint8 frames in [0, 255] -> float pixels in [-center, 1 - center], channels-last.
+
+    oneDNN's convolutions, and above all their backward, run faster on channels-last input on CPU; the results
+    are the same up to float rounding (tests/test_model.py)."""
+    x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
+    return x.sub_(center) if center else x
+
+
 def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)
@@ -116,11 +125,13 @@ class ActorCritic(nn.Module):
         torso: str = "shared",
         policy: str = "categorical",
         critic_torso_scale: float = 1.0,
+        pixel_center: float = 0.0,
     ):
         """n_actions: the discrete actions, or with policy="beta" the action's dimensions; critic_torso_scale:
-        the factor on the value error's gradient where it enters the shared features (--critic-torso-scale)."""
+        the factor on the value error's gradient where it enters the shared features (--critic-torso-scale);
+        pixel_center: subtracted from the pixels scaled to [0, 1] (--pixel-center)."""
         super().__init__()
-        self.policy, self.critic_torso_scale = policy, critic_torso_scale
+        self.policy, self.critic_torso_scale, self.pixel_center = policy, critic_torso_scale, pixel_center
         self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
         # separate: the value head reads features of its own, which the value error's gradient cannot move
         # under the policy (both parameter sets still travel in one flat buffer)
@@ -135,9 +146,7 @@ class ActorCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 frames in [0, 255] -> (policy logits, state value)."""
-        # oneDNN's convolutions, and above all their backward, run faster on channels-last input on CPU; the
-        # results are the same up to float rounding (tests/test_model.py)
-        x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
+        x = scaled_pixels(obs, self.pixel_center)
         h = self.dense(self.torso(x))
         if self.critic_features is not None:
             h_value = self.critic_features(x)
@@ -168,14 +177,15 @@ class QNetwork(nn.Module):
     action."""
 
     def __init__(self, obs_shape, n_actions: int, model: str = "a3c", hidden_size: int = 256, activation="relu",
-                 norm: str = "none"):  # fmt: skip
+                 norm: str = "none", pixel_center: float = 0.0):  # fmt: skip
         super().__init__()
+        self.pixel_center = pixel_center
         self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
         self.q = orthogonal(nn.Linear(hidden_size, n_actions), 1.0)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """uint8 frames in [0, 255] -> Q values, one column per action."""
-        x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
+        x = scaled_pixels(obs, self.pixel_center)
         return self.q(self.dense(self.torso(x)))
 
     def act(self, obs: torch.Tensor, greedy: bool = True) -> torch.Tensor:
@@ -186,10 +196,10 @@ class QNetwork(nn.Module):
 
 def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic | QNetwork:
     if getattr(cfg, "algo", "a3c") == "ddqn":
-        return QNetwork(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm)
+        return QNetwork(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.pixel_center)
     return ActorCritic(
         obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy,
-        cfg.critic_torso_scale,
+        cfg.critic_torso_scale, cfg.pixel_center,
     )  # fmt: skip
 
 

@@ -41,7 +41,13 @@ class Modes:
         self.trainable.grad = grad[self.frozen :]  # a view of the receive buffer: no copy
         set_lr(self.optimizer, self.current_lr() * lr_scale)
         with self.phases("step"):
-            self.optimizer.step()
+            if self.conv_before is None:
+                self.optimizer.step()
+            else:  # --conv-lr-scale: the optimizer's own step, shortened where it lands on the conv layers
+                conv = self.flat[: self.conv_before.numel()]
+                self.conv_before.copy_(conv)
+                self.optimizer.step()
+                conv.sub_(self.conv_before).mul_(self.cfg.conv_lr_scale).add_(self.conv_before)
         self.counters.updates += 1
 
     def lag(self, i: int) -> int:

@@ -205,7 +205,7 @@ class Config:
     """the conv torso's step (with --torso separate, the policy's), as a fraction of the one the optimizer
     takes with the lr: RMSProp moves each
     weight by about the lr whatever its gradient's size, and a first-layer weight is shared by every position
-    of every frame, so 0.5% of the weights make most of a step's change of the policy (runs/EXPERIMENTS.md,
+    of every frame, so one weight in 200 makes most of a step's change of the policy (runs/EXPERIMENTS.md,
     runs/scaling/layer_kl.py); 1: one lr for all"""
 
     # Model
@@ -303,6 +303,8 @@ class Config:
                 raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
         if self.freeze != "none" and not self.init_from:
             raise ConfigError(f"--freeze {self.freeze} keeps --init-from's weights; give --init-from CHECKPOINT")
+        if not 0 <= self.pixel_center <= 1:
+            raise ConfigError(f"--pixel-center must be in [0, 1], got {self.pixel_center}")
         if not 0 <= self.critic_torso_scale <= 1:
             raise ConfigError(f"--critic-torso-scale must be in [0, 1], got {self.critic_torso_scale}")
         if self.critic_torso_scale != 1 and self.torso == "separate":

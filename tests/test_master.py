@@ -15,6 +15,7 @@ from a3c import comm
 from a3c.bench.scaling import saturation_point
 from a3c.config import Config
 from a3c.master import Master
+from a3c.model import build_model
 from a3c.optim import learning_rate
 from a3c.shutdown import StopRequest
 
@@ -200,6 +201,41 @@ def test_init_from_starts_from_the_weights_and_freeze_leaves_the_torso_alone(tmp
 
     plain = master(tmp_path / "plain", seed=9, init_from=str(path))
     assert plain.frozen == 0 and plain.trainable.numel() == plain.params.size
+
+
+def test_the_conv_lr_scale_shortens_only_the_conv_torsos_step(tmp_path):
+    """--conv-lr-scale 0.25 from a fresh square average of 1, every gradient element 1: the average becomes
+    0.99 + 0.01 = 1, so a full step is -lr / (1 + eps) = -1e-3 / 1.00001 for every weight. The conv torso's
+    weights (the first conv's 4,112 and the second's 8,224) move by a quarter of that, all others by all of it,
+    and the square average is the optimizer's own, for all weights alike."""
+    m = master(tmp_path, conv_lr_scale=0.25)
+    conv = sum(p.numel() for p in m.model.torso.parameters())
+    assert conv == 16 * 4 * 8 * 8 + 16 + 32 * 16 * 4 * 4 + 32
+    before = m.params.copy()
+    gradient(m, 0, [1.0])
+    m.update(torch.from_numpy(m.links[0].inbox.payload))
+    moved = (m.params - before).astype(np.float64)
+    np.testing.assert_allclose(moved[:conv], -0.25e-3 / 1.00001, rtol=1e-3)
+    np.testing.assert_allclose(moved[conv:], -1e-3 / 1.00001, rtol=1e-3)
+    np.testing.assert_allclose(m.optimizer.state[m.trainable]["square_avg"].numpy(), 1.0, rtol=1e-6)
+
+
+def test_the_pixel_center_shifts_the_input_and_nothing_else():
+    """--pixel-center 0.5: a network whose first bias takes up 0.5 times the sum of that unit's weights gives
+    the same outputs on centred pixels as the plain one on raw pixels (no padding, so every position sums the
+    same 256 weights)."""
+    obs = torch.randint(0, 256, (3, 4, 84, 84), dtype=torch.uint8)
+    plain = build_model(Config(), (4, 84, 84), 4)
+    centred = build_model(Config(pixel_center=0.5), (4, 84, 84), 4)
+    centred.load_state_dict(plain.state_dict())
+    conv = centred.torso[0]
+    with torch.no_grad():
+        conv.bias += 0.5 * conv.weight.sum((1, 2, 3))
+        for a, b in zip(plain(obs), centred(obs)):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+        # and without the bias's correction the centred network sees other inputs
+        centred.load_state_dict(plain.state_dict())
+        assert not torch.allclose(plain(obs)[1], centred(obs)[1], atol=1e-3)
 
 
 @pytest.mark.parametrize("mode", ["async", "sync"])

@@ -109,6 +109,19 @@ def test_the_line_search_keeps_rank_0s_real_step_within_the_limit():
     assert second == pytest.approx(kl_of_rank_0s_step(model, cfg, params, grad, lr, obs, expected.float()), rel=1e-4)
 
 
+def test_the_prediction_shortens_the_conv_torsos_step_as_rank_0_does():
+    """--conv-lr-scale 0.1: the predicted step is the plain one with its conv torso's part (the leading 12,336
+    weights) a tenth as long, which is what rank 0's --conv-lr-scale does to its optimizer's step."""
+    plain = StepPredictor(Config(), (4, 84, 84), 4)
+    scaled = StepPredictor(Config(conv_lr_scale=0.1), (4, 84, 84), 4)
+    grad = torch.linspace(-3, 3, len(plain.square_avg))
+    full, short = plain.predicted_step(grad, 1e-3).clone(), scaled.predicted_step(grad, 1e-3)
+    conv = 16 * 4 * 8 * 8 + 16 + 32 * 16 * 4 * 4 + 32
+    assert scaled.conv == conv
+    torch.testing.assert_close(short[:conv], 0.1 * full[:conv])
+    assert torch.equal(short[conv:], full[conv:])
+
+
 def test_a_step_within_the_limit_is_sent_as_it_is():
     trust, model, _, params, grad, obs = predictor(10.0)
     original = grad.clone()

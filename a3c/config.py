@@ -203,10 +203,9 @@ class Config:
     lr at once; 0 = no bound"""
     conv_lr_scale: float = 1.0
     """the conv torso's step (with --torso separate, the policy's), as a fraction of the one the optimizer
-    takes with the lr: RMSProp moves each
-    weight by about the lr whatever its gradient's size, and a first-layer weight is shared by every position
-    of every frame, so one weight in 200 makes most of a step's change of the policy (runs/EXPERIMENTS.md,
-    runs/scaling/layer_kl.py); 1: one lr for all"""
+    takes with the lr. RMSProp moves each weight by about the lr whatever its gradient's size, and a
+    first-layer weight is read at every position of every frame, so one weight in 200 makes most of a step's
+    change of the policy (runs/EXPERIMENTS.md, runs/scaling/layer_kl.py); 1: one lr for all"""
 
     # Model
     model: Literal["a3c", "nature"] = "a3c"
@@ -228,10 +227,9 @@ class Config:
     nonlinearity have mean 0 and about half of them fire whatever one update did to the weights; none: plain
     dense layer"""
     pixel_center: float = 0.0
-    """subtracted from every pixel once scaled to [0, 1], before the first conv layer. RMSProp moves each weight
-    by about the lr, so a layer moves its outputs by about the lr times the L1 mass of its inputs when its
-    gradient's signs agree across them, and for inputs that are never negative they do: all-positive pixels
-    make the first layer's step the largest move of the policy (runs/EXPERIMENTS.md). 0.5 centres them"""
+    """subtracted from every pixel once scaled to [0, 1], before the first conv layer; 0.5 centres them. On the
+    same function, reparameterised, centring made one RMSProp step move the policy 5 times as far, not less
+    (runs/EXPERIMENTS.md, runs/scaling/layer_kl.py --pixel-center); 0: pixels in [0, 1], as A3C's"""
 
     # Parallelism (rank 0)
     mode: Literal["async", "sync", "merge"] = "async"

@@ -24,7 +24,7 @@ from a3c import checkpoint, comm
 from a3c.config import Config
 from a3c.counters import TAGS, Counters, PhaseClock
 from a3c.guard import BEST, ROLL_BACK, Guard
-from a3c.model import build_model, flatten_parameters, frozen_size, num_parameters
+from a3c.model import build_model, flatten_parameters, frozen_size, num_parameters, torso_size
 from a3c.modes import Modes
 from a3c.monitor import Monitor
 from a3c.optim import learning_rate, make_optimizer
@@ -50,8 +50,7 @@ class Master(Modes):
         self.trainable = self.flat[self.frozen :]
         self.optimizer = make_optimizer(cfg, [self.trainable])
         # --conv-lr-scale: the conv weights before each step (they lead the flat vector, as --freeze's do)
-        conv = frozen_size(self.model, "conv")
-        self.conv_before = torch.empty(conv) if cfg.conv_lr_scale != 1 else None
+        self.conv_before = torch.empty(torso_size(self.model)) if cfg.conv_lr_scale != 1 else None
         self.links = [comm.WorkerLink(world, rank, n) for rank in range(1, world.size)]
         self.link_grads = [torch.from_numpy(link.inbox.payload) for link in self.links]
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average

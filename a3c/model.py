@@ -225,14 +225,18 @@ def flatten_parameters(module: nn.Module, params: np.ndarray, grads: np.ndarray)
     flat_g.zero_()
 
 
-def frozen_size(model: ActorCritic, freeze: str) -> int:
-    """How many leading elements of the flat parameter vector --freeze keeps fixed: the conv torso's, which
-    comes first in the parameter order (so rank 0's optimizer can hold the rest as one slice)."""
-    if freeze == "none":
-        return 0
+def torso_size(model: ActorCritic) -> int:
+    """How many leading elements of the flat parameter vector are the conv torso's: it comes first in the
+    parameter order, so --freeze and --conv-lr-scale act on one leading slice."""
     torso = list(model.torso.parameters())
     assert all(a is b for a, b in zip(torso, model.parameters())), "the torso must lead the parameter order"
     return sum(p.numel() for p in torso)
+
+
+def frozen_size(model: ActorCritic, freeze: str) -> int:
+    """How many leading elements of the flat parameter vector --freeze keeps fixed (so rank 0's optimizer can
+    hold the rest as one slice)."""
+    return 0 if freeze == "none" else torso_size(model)
 
 
 def freeze_layers(model: ActorCritic, freeze: str) -> None:

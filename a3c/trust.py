@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from a3c.model import frozen_size, policy_distribution, shadow_model
+from a3c.model import policy_distribution, shadow_model, torso_size
 
 # Backtracking: each retry scales the gradient by the square root of limit/KL (the KL of a small step grows
 # with its square), never by more than a factor 10 at once nor less than a halving, for at most this many tries.
@@ -53,7 +53,7 @@ class StepPredictor:
         self.flat = torch.from_numpy(self.weights)
         self.square_avg = torch.ones(n)
         self.trial_avg, self.step = torch.empty(n), torch.empty(n)
-        self.conv = frozen_size(self.model, "conv")  # --conv-lr-scale's span
+        self.conv = torso_size(self.model)  # --conv-lr-scale's span
 
     def predicted_step(self, grad: torch.Tensor, lr: float) -> torch.Tensor:
         """The step rank 0 takes with `grad` from the worker's square average (into self.step; self.trial_avg

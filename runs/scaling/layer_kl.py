@@ -29,9 +29,8 @@ import torch
 
 from a3c import comm
 from a3c.checkpoint import load_model
-from a3c.model import shadow_model
 from a3c.train import configure_rank
-from a3c.trust import mean_kl
+from a3c.trust import StepPredictor, mean_kl
 from a3c.worker import Rollout
 
 WARMUP = 50
@@ -96,11 +95,12 @@ def main(argv=None) -> int:
     worker.params_msg.payload[:] = torch.cat([t.detach().reshape(-1) for t in model.parameters()]).numpy()
     worker.params_msg.ints[comm.P_FRAMES] = int(state.get("frames", 0))
     params = torch.from_numpy(worker.params_msg.payload.copy())
-    probe, weights = shadow_model(cfg, tuple(state["obs_shape"]), int(state["n_actions"]))
+    # the worker's model of rank 0's RMSProp step, and a second network to take the steps on
+    predictor = StepPredictor(cfg, tuple(state["obs_shape"]), int(state["n_actions"]))
+    probe, weights = predictor.model, predictor.weights
     spans = {k: v for k, v in layer_slices(model).items() if k != "critic"}  # the value head moves no policy
     kls = {name: [] for name in ["whole"] + list(spans) + [f"all but {k}" for k in spans]}
     grads, masses, entropies = [], [], []
-    v = None
     for i in range(args.rollouts):
         segments, _, _ = worker.collect()
         obs = torch.from_numpy(np.concatenate([s.obs[:-1] for s in segments]))
@@ -110,10 +110,10 @@ def main(argv=None) -> int:
             grads.append(g)
             masses.append(input_mass(worker.model, obs))
             if i == WARMUP - 1:
-                v = torch.stack(grads).square().mean(0)
+                predictor.square_avg.copy_(torch.stack(grads).square().mean(0))
             continue
-        v.mul_(cfg.rmsprop_alpha).addcmul_(g, g, value=1 - cfg.rmsprop_alpha)
-        step = -args.lr * g / (v.sqrt() + cfg.optim_eps)
+        step = predictor.predicted_step(g, args.lr)
+        predictor.square_avg.copy_(predictor.trial_avg)
         with torch.no_grad():
             logits = worker.model(obs)[0]
         entropies.append(stats.entropy)

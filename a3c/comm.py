@@ -43,8 +43,9 @@ G_ANCHOR_WEIGHT = G_INTS + 9  # the weight the KL had in the rollout's loss (los
 # --kl-limit: the KL that rank 0's step with the clipped gradient was predicted to cause, and the factor the
 # gradient was then scaled by (0 and 1 without it)
 G_KL_PREDICTED, G_KL_SCALE = G_INTS + 10, G_INTS + 11
-G_STATS = slice(G_POLICY_LOSS, G_KL_SCALE + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
-G_EP_RETURN = G_INTS + 12
+G_SIL_LOSS, G_SIL_SHARE = G_INTS + 12, G_INTS + 13  # --sil-coef's loss, and its share of steps imitated
+G_STATS = slice(G_POLICY_LOSS, G_SIL_SHARE + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
+G_EP_RETURN = G_INTS + 14
 GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 
 # Params header: int32 slots (the last one the run's frame count, which --critic-warmup reads), then the lr
@@ -93,6 +94,8 @@ class GradientMessage(Message):
         anchor_weight=0.0,
         kl_predicted=0.0,
         kl_scale=1.0,
+        sil_loss=0.0,
+        sil_share=0.0,
         episodes=(),
         env_restarts=0,
         status=STATUS_OK,
@@ -104,7 +107,7 @@ class GradientMessage(Message):
         self.ints[[G_STATUS, G_ENV_RESTARTS]] = status, env_restarts
         stats = (
             policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef, anchor_kl,
-            anchor_weight, kl_predicted, kl_scale,
+            anchor_weight, kl_predicted, kl_scale, sil_loss, sil_share,
         )  # fmt: skip
         self.header[G_STATS] = stats
         for i, (ret, length) in enumerate(episodes):

@@ -124,6 +124,21 @@ class Config:
     returns; 0: off"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
+    sil_coef: float = 0.0
+    """> 0: self-imitation (a3c/sil.py). Each worker keeps a memory of its own past steps and adds, with this
+    weight, a loss that imitates the stored actions whose discounted return beat the critic's value, and pulls
+    the value up to those returns: a policy that has stopped driving is pulled back to the driving it still
+    remembers, where its own policy gradient has vanished; 0: off"""
+    sil_batch: int = 32
+    """--sil-coef: stored steps in each gradient's self-imitation loss"""
+    sil_capacity: int = 50_000
+    """--sil-coef: agent steps each worker's memory holds, shared among its envs (one uint8 frame each,
+    about 9 KB: 0.46 GB per worker at 50,000)"""
+    sil_value_coef: float = 0.01
+    """--sil-coef: weight of the value term in the self-imitation loss"""
+    sil_priority: float = 0.6
+    """--sil-coef: stored steps are drawn in proportion to (their last return minus value, floored at 0) to
+    this power; 0: uniformly"""
     critic_torso_scale: float = 1.0
     """in [0, 1]: the value loss's gradient is multiplied by this where it enters the features the policy
     head also reads (the shared torso and dense layer); the value head's own weights still learn at full
@@ -346,6 +361,7 @@ class Config:
             if self.mode != "async" and getattr(self, name) != off:
                 raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {self.mode}")
         self.check_algo_options()
+        self.check_sil_options()
         if self.critic_warmup < 0:
             raise ConfigError(f"--critic-warmup must be >= 0 frames, got {self.critic_warmup}")
         if self.max_rollbacks < 0:
@@ -354,6 +370,26 @@ class Config:
             raise ConfigError(f"--run-dir {self.run_dir} and --resume {self.resume} name different folders")
         check_choices(self)
         return self
+
+    def check_sil_options(self) -> None:
+        if self.sil_coef < 0:
+            raise ConfigError(f"--sil-coef must be >= 0 (0 is off), got {self.sil_coef}")
+        if not self.sil_coef:
+            for name in ("sil_batch", "sil_capacity", "sil_value_coef", "sil_priority"):
+                if getattr(self, name) != DEFAULTS[name]:
+                    raise ConfigError(f"{flag(name)} shapes self-imitation, which is off: give --sil-coef too")
+            return
+        if self.sil_batch < 1:
+            raise ConfigError(f"--sil-batch must be >= 1, got {self.sil_batch}")
+        # a whole episode (at most 1,000 agent steps) and its stacks must fit in each env's share
+        if self.sil_capacity // self.envs_per_worker < 1000 + self.frame_stack:
+            raise ConfigError(
+                f"--sil-capacity must give each of the {self.envs_per_worker} envs at least "
+                f"{1000 + self.frame_stack} steps, got {self.sil_capacity}"
+            )
+        for name in ("sil_value_coef", "sil_priority"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{flag(name)} must be >= 0, got {getattr(self, name)}")
 
     def check_algo_options(self) -> None:
         """Refuse an option of the other algorithm (one set away from its default), and DDQN's own bounds."""
@@ -406,7 +442,8 @@ class Config:
 A3C_ONLY = (
     "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
     "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip",
-    "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale",
+    "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale", "sil_coef", "sil_batch",
+    "sil_capacity", "sil_value_coef", "sil_priority",
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
@@ -443,6 +480,11 @@ PREDATED = {
     "conv_lr_scale": 1.0,
     "algo": "a3c",
     "colors": "stock",
+    "sil_coef": 0.0,
+    "sil_batch": 32,
+    "sil_capacity": 50_000,
+    "sil_value_coef": 0.01,
+    "sil_priority": 0.6,
 }
 
 

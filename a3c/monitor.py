@@ -26,6 +26,8 @@ UPDATE_TAGS = (
     "losses/anchor_weight",
     "losses/kl_predicted",
     "losses/kl_scale",
+    "losses/sil_loss",
+    "losses/sil_share",
 )
 # --algo ddqn's, in the order of a3c/dqn_worker.QStats (the header's first slots; the rest are unused)
 DDQN_TAGS = (

@@ -38,6 +38,7 @@ from a3c.model import (
     units_fired,
 )
 from a3c.shutdown import StopRequest
+from a3c.sil import SelfImitation, sil_loss
 from a3c.trust import StepPredictor
 
 
@@ -78,12 +79,14 @@ class DormantUnits:
 
 class Segment(NamedTuple):
     """One env's part of a rollout: its observations (one more than its actions: the bootstrap state last),
-    actions, scaled rewards, and whether its episode terminated (no bootstrap) at the end."""
+    actions, scaled rewards, whether its episode terminated (no bootstrap) at the end, and whether it ended
+    there at all (terminated or truncated)."""
 
     obs: np.ndarray
     actions: np.ndarray
     rewards: np.ndarray
     terminated: bool
+    ended: bool = False
 
 
 class Stats(NamedTuple):
@@ -101,6 +104,8 @@ class Stats(NamedTuple):
     anchor_weight: float
     kl_predicted: float
     kl_scale: float
+    sil_loss: float
+    sil_share: float  # of the self-imitation batch, the steps whose return beat the critic's value
 
 
 class Rollout:
@@ -132,6 +137,8 @@ class Rollout:
         self.entropy_weight = EntropyWeight(cfg.entropy_coef, cfg.entropy_target) if cfg.entropy_target else None
         self.anchor = PolicyAnchor(cfg, self.obs[0].shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
         self.trust = StepPredictor(cfg, self.obs[0].shape, n_actions) if cfg.kl_limit or cfg.kl_target else None
+        shape = self.obs[0].shape
+        self.sil = SelfImitation(cfg, shape[1:], shape[0], cfg.envs_per_worker, self.seed) if cfg.sil_coef else None
         self.lr = 0.0  # rank 0's lr, as the last parameters received were tagged with
         self.frames = 0  # the run's frame count, likewise
         critic = list(self.model.critic.parameters())
@@ -215,7 +222,8 @@ class Rollout:
                 self.obs[j], _ = self.envs[j].reset()
                 self.episode_steps[j] = 0
             n = steps[j]
-            segments.append(Segment(obs[j, : n + 1], actions[j, :n], rewards[j, :n] * cfg.reward_scale, terminated[j]))
+            scaled = rewards[j, :n] * cfg.reward_scale
+            segments.append(Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running))
         return segments, frames, episodes
 
     def gradient(self, segments: list[Segment]) -> Stats:
@@ -264,6 +272,21 @@ class Rollout:
             kl_weight = anchor_weight(cfg.anchor_coef, self.advantage_scale.rms, scale)
             loss = loss + kl_weight * anchor_penalty(kl_term, cfg.anchor_slack)
             kl = float(kl_term.detach())
+        sil, sil_share = 0.0, 0.0
+        if self.sil:
+            for j, (s, v) in enumerate(zip(segments, after)):
+                self.sil.add(j, s.obs, s.actions, s.rewards, s.ended, 0.0 if s.terminated else float(v))
+            drawn = self.sil.sample(cfg.sil_batch)
+            if drawn is not None:
+                sil_obs, sil_actions, sil_returns = self.sil.batch(*drawn)
+                sil_logits, sil_values = self.model(sil_obs)
+                sil_term, sil_share = sil_loss(
+                    sil_logits, sil_values, sil_actions, sil_returns, cfg.sil_value_coef, cfg.policy
+                )
+                gaps = (sil_returns - sil_values.detach()).clamp(min=0.0).numpy()
+                self.sil.reprioritize(*drawn, gaps)
+                loss = loss + cfg.sil_coef * sil_term
+                sil = float(sil_term.detach())
         self.grad_msg.payload[:] = 0.0
         loss.backward()
         if self.frames < cfg.critic_warmup:
@@ -289,6 +312,8 @@ class Rollout:
             kl_weight,
             kl_predicted,
             kl_scale,
+            sil,
+            sil_share,
         )
 
 

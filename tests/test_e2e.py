@@ -109,6 +109,23 @@ def test_a_worker_with_several_envs_sends_one_gradient_for_all(mpirun, tmp_path)
     assert summary["frames"] / summary["gradients"] > 200
 
 
+def test_self_imitation_starts_once_its_first_episodes_have_ended(mpirun, tmp_path):
+    """--sil-coef end to end, one worker with two envs: nothing is sampleable until an episode has ended (at
+    the 1,000-frame limit, 2,000 frames in), then every gradient carries a self-imitation term."""
+    run_dir = tmp_path / "run"
+    args = f"--total-frames 3600 --run-dir {run_dir} --envs-per-worker 2 --sil-coef 1 --sil-capacity 2010"
+    result = mpirun(2, "-m", "a3c.train", *args.split(), "--log-interval", "0.5", "--seed", "3", timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    events.Reload()
+    share = [(e.step, e.value) for e in events.Scalars("losses/sil_share")]
+    loss = [(e.step, e.value) for e in events.Scalars("losses/sil_loss")]
+    assert all(v == 0 for f, v in share if f < 2000) and all(v == 0 for f, v in loss if f < 2000)
+    late = [v for f, v in share if f > 2600]
+    assert late and all(0 < v <= 1 for v in late)  # new steps start at the top priority: some beat V
+    assert all(v > 0 for f, v in loss if f > 2600)
+
+
 def test_workers_bound_each_step_with_the_lr_rank_0_tags_its_parameters_with(mpirun, tmp_path):
     """--kl-limit end to end: the workers predict rank 0's step with the lr from the parameters' header (a
     missing one would make every prediction NaN or 0) and, at a limit no step meets, scale every gradient."""

@@ -93,9 +93,9 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
     rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
     segments, frames, episodes = rollout.collect()
-    ((obs, actions, rewards, term),) = segments
+    ((obs, actions, rewards, term, ended),) = segments
     steps = 3 if ending != "running" else 5
-    assert len(actions) == steps and term is terminated
+    assert len(actions) == steps and term is terminated and ended is (ending != "running")
     assert frames == (5 if ending != "running" else 10)
     np.testing.assert_allclose(rewards, [1.0] * (steps - 1) + [0.5 if ending != "running" else 1.0])
     # The bootstrap state is the real last state (frame 5), not the state after the automatic reset.

@@ -1,0 +1,150 @@
+"""Self-imitation (--sil-coef): each worker replays its own past steps whose return beat the critic's value.
+
+Oh et al. 2018 (Self-Imitation Learning) add to A2C's loss, on transitions (s, a, R) sampled from a memory of
+the agent's own episodes, with R the discounted return that followed:
+
+    sil loss = -log pi(a|s) * (R - V(s))+  +  value_coef * (R - V(s))+ ** 2 / 2
+
+Only steps that turned out better than the critic expects are imitated, and the critic is pulled up to them,
+never down. This is aimed at the fall this project's runs end in (runs/EXPERIMENTS.md): a policy that has
+stopped driving earns a return the critic predicts well, so its advantages are near 0 and the policy gradient
+of the action it no longer takes, (1 - pi) * pi, vanishes with pi. The memory still holds the episodes it drove
+in; their returns are far above the fallen critic's values, and the imitation gradient of a stored action,
+onehot(a) - pi, does not vanish as that action's probability does.
+
+The memory is one a3c.dqn.ReplayMemory per env (single uint8 frames, stacks rebuilt by index). A step becomes
+sampleable when its episode ends and its return is known: 0 after a termination; after a truncation the
+critic's value of the real last observation, as the n-step returns do. Steps are drawn in proportion to
+((R - V)+ + EPS) ** priority, with (R - V)+ refreshed each time a step is drawn, as in prioritized replay; a
+new step starts at the largest priority held, so it is seen soon.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a3c.dqn import ReplayMemory
+from a3c.model import policy_distribution
+
+EPS = 1e-3  # keeps every sampleable step drawable once its (R - V)+ is 0
+
+
+def discounted_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
+    """R_t = r_t + gamma * R_{t+1} over a whole episode, with R_T = bootstrap, in float64 (an episode's sum)."""
+    out = np.empty(len(rewards))
+    running = float(bootstrap)
+    for t in range(len(rewards) - 1, -1, -1):
+        running = float(rewards[t]) + gamma * running
+        out[t] = running
+    return out
+
+
+class EpisodeMemory:
+    """One env's steps and, once their episode has ended, their returns and priorities."""
+
+    def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int):
+        self.memory = ReplayMemory(capacity, frame_shape, stack, seed)
+        self.returns = np.zeros(capacity)
+        self.priority = np.zeros(capacity)  # 0: not sampleable (no return yet, overwritten, or no action)
+        self.pending: list[int] = []  # logical slots of the episode still running
+        self.episode_start = True
+
+    def _observe(self, frame_stack: np.ndarray, first: bool) -> int:
+        memory = self.memory
+        slot = memory.added
+        memory.observe(frame_stack, first)
+        self.priority[slot % memory.capacity] = 0.0
+        # the oldest slots' stacks reach back into frames just overwritten
+        for old in range(slot - memory.capacity + 1, slot - memory.capacity + memory.stack):
+            if old >= 0:
+                self.priority[old % memory.capacity] = 0.0
+        return slot
+
+    def add(self, obs, actions, rewards, ended: bool, bootstrap: float, gamma: float, start_priority: float):
+        """A segment: observations (one more than its actions), actions, scaled rewards; ended: its last
+        observation is its episode's last, and bootstrap is that episode's return after it."""
+        memory = self.memory
+        for t in range(len(actions)):
+            slot = self._observe(obs[t], first=self.episode_start and t == 0)
+            memory.acted_on(actions[t], rewards[t], terminated=False)
+            self.pending.append(slot)
+        self.episode_start = False
+        if not ended:
+            return
+        self._observe(obs[len(actions)], first=False)  # the episode's last observation: no action
+        slots = np.array(self.pending, dtype=np.int64)
+        if len(slots):
+            where = slots % memory.capacity
+            self.returns[where] = discounted_returns(memory.rewards[where], bootstrap, gamma)
+            self.priority[where] = start_priority
+        self.pending, self.episode_start = [], True
+
+
+class SelfImitation:
+    """A worker's memory of its own episodes, and the self-imitation loss on a batch drawn from it."""
+
+    def __init__(self, cfg, frame_shape: tuple[int, ...], stack: int, envs: int, seed: int):
+        self.cfg = cfg
+        per_env = cfg.sil_capacity // envs
+        self.memories = [EpisodeMemory(per_env, frame_shape, stack, seed + j) for j in range(envs)]
+        self.rng = np.random.default_rng(seed)
+        self.max_priority = 1.0
+
+    @property
+    def nbytes(self) -> int:
+        return sum(m.memory.nbytes + m.returns.nbytes + m.priority.nbytes for m in self.memories)
+
+    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float) -> None:
+        self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority)
+
+    def sampleable(self) -> int:
+        return int(sum(np.count_nonzero(m.priority) for m in self.memories))
+
+    def sample(self, batch: int):
+        """(memory index, slot) of `batch` steps drawn by priority, ordered memory by memory as batch() returns
+        them, or None while none is sampleable."""
+        weights = np.concatenate([m.priority for m in self.memories])
+        held = weights > 0
+        if not held.any():
+            return None
+        weights = np.where(held, weights**self.cfg.sil_priority, 0.0)
+        flat = np.sort(self.rng.choice(len(weights), size=batch, p=weights / weights.sum()))
+        per = len(self.memories[0].priority)
+        return flat // per, flat % per
+
+    def batch(self, which, slots):
+        """(observations, actions, returns) of the drawn steps, as tensors."""
+        obs, actions, returns = [], [], []
+        for j, memory in enumerate(self.memories):
+            mine = slots[which == j]
+            if not len(mine):
+                continue
+            ring = memory.memory
+            # the ring slot's logical index: the newest write at or before `added - 1` that lands on it
+            logical = ring.added - 1 - ((ring.added - 1 - mine) % ring.capacity)
+            obs.append(ring.stacks(logical))
+            actions.append(ring.actions[mine])
+            returns.append(memory.returns[mine])
+        return (
+            torch.from_numpy(np.concatenate(obs)),
+            torch.from_numpy(np.concatenate(actions)),
+            torch.from_numpy(np.concatenate(returns).astype(np.float32)),
+        )
+
+    def reprioritize(self, which, slots, gaps: np.ndarray) -> None:
+        """The drawn steps' fresh (R - V)+; a step drawn twice keeps the last."""
+        for j, memory in enumerate(self.memories):
+            mine = which == j
+            memory.priority[slots[mine]] = gaps[mine] + EPS
+        self.max_priority = max(self.max_priority, float(gaps.max(initial=0.0)) + EPS)
+
+
+def sil_loss(logits, values, actions, returns, value_coef: float, policy: str = "categorical"):
+    """(loss, the share of steps whose return beat the value): -log pi(a|s) * (R - V)+ + value_coef *
+    ((R - V)+)**2 / 2, each averaged over the batch. The gap is a constant in the policy term; the value term's
+    gradient pulls V up to R where R > V and is 0 elsewhere."""
+    gap = (returns - values).clamp(min=0.0)
+    log_prob = policy_distribution(logits, policy).log_prob(actions)
+    loss = -(log_prob * gap.detach()).mean() + value_coef * 0.5 * gap.pow(2).mean()
+    return loss, float((gap > 0).float().mean())

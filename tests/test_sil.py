@@ -1,0 +1,149 @@
+"""--sil-coef: the self-imitation memory's stacks, returns and priorities, and the loss, against hand
+computations; the stacks are checked against gymnasium's own FrameStackObservation."""
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.wrappers import FrameStackObservation
+
+from a3c.config import Config, ConfigError, parse_args
+from a3c.sil import EPS, EpisodeMemory, SelfImitation, discounted_returns, sil_loss
+from tests.test_dqn import Counter
+
+
+def drive(memory: EpisodeMemory, episodes: int, lengths, n_steps: int, gamma=0.5, bootstrap=7.0):
+    """Feed the counter env to the memory in segments of n_steps, as the worker's rollouts cut it; a truncated
+    episode is bootstrapped with `bootstrap`. Returns every observation the agent acted from, by logical slot,
+    and every episode's slots."""
+    env = FrameStackObservation(Counter(lengths), 4)
+    seen, episode_slots = {}, []
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        slots, done = [], False
+        while not done:
+            seg_obs, seg_actions, seg_rewards = [obs], [], []
+            for _ in range(n_steps):
+                action = int(obs[-1, 0, 0]) % 3
+                seen[memory.memory.added + len(seg_actions)] = obs
+                obs, reward, terminated, truncated, _ = env.step(action)
+                seg_actions.append(action)
+                seg_rewards.append(reward)
+                seg_obs.append(obs)
+                done = terminated or truncated
+                if done:
+                    break
+            start = memory.memory.added
+            slots += list(range(start, start + len(seg_actions)))
+            memory.add(np.array(seg_obs), np.array(seg_actions), np.array(seg_rewards, np.float32), done,
+                       0.0 if terminated else bootstrap, gamma, start_priority=1.0)  # fmt: skip
+        episode_slots.append(slots)
+    return seen, episode_slots
+
+
+def test_discounted_returns_by_hand():
+    assert discounted_returns(np.array([1.0, 2.0, 3.0]), 4.0, 0.5).tolist() == [
+        1 + 0.5 * 2 + 0.25 * 3 + 0.125 * 4,
+        2 + 0.5 * 3 + 0.25 * 4,
+        3 + 0.5 * 4,
+    ]
+
+
+def test_a_step_is_sampleable_once_its_episode_ends_with_the_return_that_followed():
+    memory = EpisodeMemory(capacity=100, frame_shape=(2, 2), stack=4, seed=0)
+    # episode 0 terminates after 3 steps (rewards 1, 2, 3); episode 1 is truncated after 5 (rewards 1..5) and
+    # bootstrapped with 7; segments of 2 steps cut both. Slots: 0-2, [3: ep 0's last obs], 4-8, [9]
+    _, slots = drive(memory, episodes=2, lengths=[3, 5], n_steps=2, gamma=0.5, bootstrap=7.0)
+    assert slots == [[0, 1, 2], [4, 5, 6, 7, 8]]
+    assert np.flatnonzero(memory.priority).tolist() == [0, 1, 2, 4, 5, 6, 7, 8]
+    assert memory.returns[:3].tolist() == [1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3]
+    truncated = [sum(r * 0.5**k for k, r in enumerate(range(t, 6))) + 0.5 ** (6 - t) * 7.0 for t in range(1, 6)]
+    assert memory.returns[4:9].tolist() == pytest.approx(truncated)
+    # a segment that does not end its episode leaves its steps pending
+    obs = np.zeros((3, 4, 2, 2), np.uint8)
+    memory.add(obs, np.zeros(2, np.int64), np.ones(2, np.float32), False, 0.0, 0.5, 1.0)
+    assert np.count_nonzero(memory.priority) == 8 and memory.pending == [10, 11]
+
+
+def test_stacks_match_gymnasiums_across_segments_episodes_and_the_ring():
+    cfg = Config(sil_coef=1.0, sil_capacity=1004, gamma=0.5)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+    memory = sil.memories[0]
+    seen, _ = drive(memory, episodes=22, lengths=[2, 5, 1, 7, 4], n_steps=3)
+    ring = memory.memory
+    assert ring.added > 2 * ring.capacity  # wrapped twice
+    sampleable = np.flatnonzero(memory.priority)
+    assert len(sampleable) > 10
+    for slot in sampleable:
+        logical = ring.added - 1 - ((ring.added - 1 - slot) % ring.capacity)
+        assert logical - 3 >= ring.added - ring.capacity or ring.first[(logical - np.arange(4)) % 31].any()
+        obs, actions, _ = sil.batch(np.array([0]), np.array([slot]))
+        np.testing.assert_array_equal(obs[0].numpy(), seen[logical], err_msg=f"slot {slot}")
+        assert int(actions[0]) == int(seen[logical][-1, 0, 0]) % 3
+    # the slots whose stacks reach into overwritten frames are never drawn
+    oldest = ring.added - ring.capacity
+    for logical in range(oldest, oldest + 3):
+        if not ring.first[logical % 31]:
+            assert memory.priority[logical % 31] == 0
+
+
+def test_draws_follow_the_priorities_and_a_draw_refreshes_them():
+    cfg = Config(sil_coef=1.0, sil_priority=1.0)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=2, seed=1)
+    for memory in sil.memories:
+        memory.priority[:] = 0.0
+    sil.memories[0].priority[[3, 4]] = [1.0, 3.0]
+    sil.memories[1].priority[7] = 4.0
+    which, slots = sil.sample(8000)
+    assert (np.diff(which) >= 0).all()  # memory by memory, as batch() stacks them
+    pairs = list(zip(which.tolist(), slots.tolist()))
+    share = {p: pairs.count(p) / len(pairs) for p in set(pairs)}
+    assert set(share) == {(0, 3), (0, 4), (1, 7)}
+    assert share[(0, 3)] == pytest.approx(1 / 8, abs=0.02) and share[(1, 7)] == pytest.approx(4 / 8, abs=0.02)
+    sil.reprioritize(np.array([0, 1]), np.array([3, 7]), np.array([0.0, 9.0]))
+    assert sil.memories[0].priority[3] == EPS and sil.memories[1].priority[7] == 9.0 + EPS
+    assert sil.max_priority == 9.0 + EPS
+
+
+def test_the_loss_imitates_only_steps_whose_return_beat_the_value():
+    logits = torch.tensor([[0.0, 0.0], [0.0, np.log(3.0)]], requires_grad=True)
+    values = torch.tensor([1.0, 5.0], requires_grad=True)
+    returns = torch.tensor([3.0, 4.0])  # gaps 2 and -1: only the first step counts
+    loss, share = sil_loss(logits, values, torch.tensor([1, 1]), returns, value_coef=0.1)
+    # -log(1/2) * 2 / 2 for the policy, 0.1 * 2**2 / 2 / 2 for the value
+    assert float(loss.detach()) == pytest.approx(np.log(2.0) + 0.1) and share == 0.5
+    loss.backward()
+    # d/dlogits of -log pi(1) * 2 / 2 = (pi - onehot(1)) for row 0; nothing for row 1
+    assert logits.grad.flatten().tolist() == pytest.approx([0.5, -0.5, 0.0, 0.0])
+    # the value is pulled up where R > V: d/dV of 0.1 * (R - V)**2 / 4 = -0.1 * 2 / 2; not down where R < V
+    assert values.grad.tolist() == pytest.approx([-0.1, 0.0])
+
+
+def test_the_imitation_gradient_does_not_vanish_with_the_actions_probability():
+    """Where the policy gradient of a stored action fades as pi(a) -> 0, self-imitation's stays near 1."""
+    for p in (0.1, 1e-3, 1e-6):
+        logits = torch.tensor([[np.log(p), np.log(1 - p)]], requires_grad=True)
+        loss, _ = sil_loss(logits, torch.tensor([0.0]), torch.tensor([0]), torch.tensor([1.0]), value_coef=0.0)
+        loss.backward()
+        assert float(logits.grad[0, 0]) == pytest.approx(p - 1, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--sil-batch", "16"], "--sil-batch shapes self-imitation, which is off: give --sil-coef too"),
+        (["--sil-coef", "-1"], "--sil-coef must be >= 0"),
+        (["--sil-coef", "1", "--sil-batch", "0"], "--sil-batch must be >= 1"),
+        (["--sil-coef", "1", "--sil-capacity", "3000", "--envs-per-worker", "4"], "--sil-capacity must give"),
+        (["--sil-coef", "1", "--sil-priority", "-0.5"], "--sil-priority must be >= 0"),
+        (["--algo", "ddqn", "--sil-coef", "1"], "--sil-coef is an option of --algo a3c"),
+    ],
+)
+def test_bad_self_imitation_options_are_refused_in_one_line(argv, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_args(argv)
+
+
+def test_the_default_memory_is_the_size_the_docstring_gives():
+    sil = SelfImitation(Config(sil_coef=1.0), (96, 96), 4, envs=1, seed=0)
+    assert sil.nbytes == pytest.approx(0.46e9, rel=0.02)

@@ -98,6 +98,22 @@ class SelfImitation:
     def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float) -> None:
         self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority)
 
+    def step(self, model, segments, bootstraps):
+        """Store a rollout's segments (bootstraps: the critic's value of each one's last observation), then
+        (the self-imitation loss on a batch drawn from the memory, with its graph, and the share of the batch
+        imitated), or (None, 0.0) while nothing is sampleable."""
+        for j, (segment, value) in enumerate(zip(segments, bootstraps)):
+            bootstrap = 0.0 if segment.terminated else float(value)
+            self.add(j, segment.obs, segment.actions, segment.rewards, segment.ended, bootstrap)
+        drawn = self.sample(self.cfg.sil_batch)
+        if drawn is None:
+            return None, 0.0
+        obs, actions, returns = self.batch(*drawn)
+        logits, values = model(obs)
+        loss, share = sil_loss(logits, values, actions, returns, self.cfg.sil_value_coef, self.cfg.policy)
+        self.reprioritize(*drawn, (returns - values.detach()).clamp(min=0.0).numpy())
+        return loss, share
+
     def sampleable(self) -> int:
         return int(sum(np.count_nonzero(m.priority) for m in self.memories))
 

@@ -38,7 +38,7 @@ from a3c.model import (
     units_fired,
 )
 from a3c.shutdown import StopRequest
-from a3c.sil import SelfImitation, sil_loss
+from a3c.sil import SelfImitation
 from a3c.trust import StepPredictor
 
 
@@ -274,17 +274,8 @@ class Rollout:
             kl = float(kl_term.detach())
         sil, sil_share = 0.0, 0.0
         if self.sil:
-            for j, (s, v) in enumerate(zip(segments, after)):
-                self.sil.add(j, s.obs, s.actions, s.rewards, s.ended, 0.0 if s.terminated else float(v))
-            drawn = self.sil.sample(cfg.sil_batch)
-            if drawn is not None:
-                sil_obs, sil_actions, sil_returns = self.sil.batch(*drawn)
-                sil_logits, sil_values = self.model(sil_obs)
-                sil_term, sil_share = sil_loss(
-                    sil_logits, sil_values, sil_actions, sil_returns, cfg.sil_value_coef, cfg.policy
-                )
-                gaps = (sil_returns - sil_values.detach()).clamp(min=0.0).numpy()
-                self.sil.reprioritize(*drawn, gaps)
+            sil_term, sil_share = self.sil.step(self.model, segments, after)
+            if sil_term is not None:
                 loss = loss + cfg.sil_coef * sil_term
                 sil = float(sil_term.detach())
         self.grad_msg.payload[:] = 0.0

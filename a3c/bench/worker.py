@@ -5,6 +5,7 @@
     python -m a3c.bench.worker --action-repeat 4 --limits            # against the sum of its parts
     python -m a3c.bench.worker --action-repeat 4 --envs-per-worker 1 4   # one env against four, batched
     python -m a3c.bench.worker --action-repeat 4 --algo a3c ddqn         # A3C's worker against Double DQN's
+    python -m a3c.bench.worker --action-repeat 4 --sil-coef 0 1          # the cost of self-imitation
 
 All settings run one after another in this process, so their ratios are comparable.
 """
@@ -19,7 +20,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def measure(
-    action_repeat: int, seconds: float, anchor_coef: float = 0.0, envs_per_worker: int = 1, algo: str = "a3c"
+    action_repeat: int,
+    seconds: float,
+    anchor_coef: float = 0.0,
+    envs_per_worker: int = 1,
+    algo: str = "a3c",
+    sil_coef: float = 0.0,
 ) -> dict:
     import torch
 
@@ -40,8 +46,12 @@ def measure(
         while len(worker.memory) < cfg.learning_starts:
             worker.collect()
     else:
-        cfg = Config(action_repeat=action_repeat, anchor_coef=anchor_coef, envs_per_worker=envs_per_worker)
+        cfg = Config(
+            action_repeat=action_repeat, anchor_coef=anchor_coef, envs_per_worker=envs_per_worker, sil_coef=sil_coef
+        )
         worker = Rollout(cfg, rank=1)
+        while worker.sil and not worker.sil.sampleable():  # self-imitation draws from ended episodes only
+            worker.gradient(worker.collect()[0])
     frames, collect_time, grad_time = 0, 0.0, 0.0
     env_time, rollouts = 0.0, 0
 
@@ -73,6 +83,7 @@ def measure(
         "action_repeat": action_repeat,
         "anchor_coef": anchor_coef,
         "envs_per_worker": envs_per_worker,
+        "sil_coef": sil_coef,
         "frames_per_s": frames / total,
         "gradients_per_s": rollouts / total,
         "env_share": env_time / total,
@@ -134,23 +145,31 @@ def main(argv=None) -> int:
     p.add_argument("--anchor-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
     p.add_argument("--envs-per-worker", type=int, nargs="+", default=[1], help="each value is one setting")
     p.add_argument("--algo", nargs="+", default=["a3c"], choices=["a3c", "ddqn"], help="each value is one setting")
+    p.add_argument("--sil-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
     p.add_argument("--limits", action="store_true", help="also time each part of a step alone, and their sum")
     args = p.parse_args(argv)
     if min(args.envs_per_worker) < 1:
         p.error(f"--envs-per-worker must be at least 1, got {min(args.envs_per_worker)}")
-    if "ddqn" in args.algo and (args.anchor_coef != [0.0] or args.envs_per_worker != [1]):
-        p.error("--anchor-coef and --envs-per-worker are A3C's: measure them without --algo ddqn")
-    print(f"{'algo':>5} {'repeat':>6} {'anchor':>6} {'envs':>4} {'frames/s':>9} {'env':>6} {'act':>6} {'grad':>6}")
+    if "ddqn" in args.algo and (args.anchor_coef != [0.0] or args.envs_per_worker != [1] or args.sil_coef != [0.0]):
+        p.error("--anchor-coef, --envs-per-worker and --sil-coef are A3C's: measure them without --algo ddqn")
+    if min(args.sil_coef) < 0:
+        p.error(f"--sil-coef must be >= 0, got {min(args.sil_coef)}")
+    print(
+        f"{'algo':>5} {'repeat':>6} {'anchor':>6} {'envs':>4} {'sil':>4} {'frames/s':>9} {'env':>6} {'act':>6} "
+        f"{'grad':>6}"
+    )
     for k in args.action_repeat:
         for algo in args.algo:
             for coef in args.anchor_coef:
                 for count in args.envs_per_worker:
-                    r = measure(k, args.seconds, coef, count, algo)
-                    print(
-                        f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {r['frames_per_s']:9.1f} {100 * r['env_share']:5.1f}% "
-                        f"{100 * r['forward_share']:5.1f}% {100 * r['gradient_share']:5.1f}%",
-                        flush=True,
-                    )
+                    for sil in args.sil_coef if algo == "a3c" else [0.0]:
+                        r = measure(k, args.seconds, coef, count, algo, sil)
+                        print(
+                            f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {sil:>4g} {r['frames_per_s']:9.1f} "
+                            f"{100 * r['env_share']:5.1f}% {100 * r['forward_share']:5.1f}% "
+                            f"{100 * r['gradient_share']:5.1f}%",
+                            flush=True,
+                        )
         if args.limits:
             q = parts(k, args.seconds)
             ms = {name: f"{1000 * q[name]:.3f}" for name in ("physics", "draw", "act", "learn")}

@@ -2,7 +2,7 @@
 
 .venv/bin/python runs/scaling/stress_table.py [runs/scaling/stress]
 
-Per run: its envs per worker, --kl-limit, --kl-target, --critic-torso-scale and --conv-lr-scale, the frames and updates it ran, the 10-episode moving average of
+Per run: its envs per worker, --kl-limit, --kl-target, --critic-torso-scale, --conv-lr-scale and --sil-coef, the frames and updates it ran, the 10-episode moving average of
 its first 10 episodes, the frame and the update (rank 0's count) at which that average first fell below 300
 (the reference scores 885; below 300 it no longer finishes tracks), its lowest point, and the last 100
 episodes' mean.
@@ -35,7 +35,7 @@ def row(run: Path) -> str:
     else:
         fell = f"{'-':>9} {'-':>8}"
     return (
-        f"{run.name:<22} {cfg['envs_per_worker']:>4} {cfg.get('kl_limit', 0.0):>7g} {cfg.get('kl_target', 0.0):>7g} {cfg.get('critic_torso_scale', 1.0):>7g} {cfg.get('conv_lr_scale', 1.0):>7g} {points[-1].step:>9,} "
+        f"{run.name:<22} {cfg['envs_per_worker']:>4} {cfg.get('kl_limit', 0.0):>7g} {cfg.get('kl_target', 0.0):>7g} {cfg.get('critic_torso_scale', 1.0):>7g} {cfg.get('conv_lr_scale', 1.0):>7g} {cfg.get('sil_coef', 0.0):>5g} {points[-1].step:>9,} "
         f"{points[-1].value:>8,.0f} {ma[min(9, len(ma) - 1)]:>7.0f} {fell} {ma[9:].min():>8.0f} "
         f"{np.mean(returns[-100:]):>8.1f}"
     )
@@ -44,7 +44,7 @@ def row(run: Path) -> str:
 def main() -> int:
     folder = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/scaling/stress")
     print(
-        f"{'run':<22} {'envs':>4} {'kl lim':>7} {'kl tgt':>7} {'ct scl':>7} {'conv lr':>7} {'frames':>9} {'updates':>8} {'MA10 0':>7} "
+        f"{'run':<22} {'envs':>4} {'kl lim':>7} {'kl tgt':>7} {'ct scl':>7} {'conv lr':>7} {'sil':>5} {'frames':>9} {'updates':>8} {'MA10 0':>7} "
         f"{'<300 at':>9} {'update':>8} {'MA10 min':>8} {'last 100':>8}"
     )
     for run in sorted(p for p in folder.iterdir() if p.is_dir()):

@@ -15,8 +15,9 @@ onehot(a) - pi, does not vanish as that action's probability does.
 The memory is one a3c.dqn.ReplayMemory per env (single uint8 frames, stacks rebuilt by index). A step becomes
 sampleable when its episode ends and its return is known: 0 after a termination; after a truncation the
 critic's value of the real last observation, as the n-step returns do. Steps are drawn in proportion to
-((R - V)+ + EPS) ** priority, with (R - V)+ refreshed each time a step is drawn, as in prioritized replay; a
-new step starts at the largest priority held, so it is seen soon.
+((R - V)+ + EPS) ** --sil-priority, with (R - V)+ refreshed each time a step is drawn, as in prioritized
+replay; a new step starts at the largest weight held, so it is seen soon. The weights are stored already
+raised to the power, so a draw costs no pass of pow over the memory.
 """
 
 from __future__ import annotations
@@ -25,19 +26,10 @@ import numpy as np
 import torch
 
 from a3c.dqn import ReplayMemory
+from a3c.loss import nstep_returns
 from a3c.model import policy_distribution
 
 EPS = 1e-3  # keeps every sampleable step drawable once its (R - V)+ is 0
-
-
-def discounted_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.ndarray:
-    """R_t = r_t + gamma * R_{t+1} over a whole episode, with R_T = bootstrap, in float64 (an episode's sum)."""
-    out = np.empty(len(rewards))
-    running = float(bootstrap)
-    for t in range(len(rewards) - 1, -1, -1):
-        running = float(rewards[t]) + gamma * running
-        out[t] = running
-    return out
 
 
 class EpisodeMemory:
@@ -45,8 +37,10 @@ class EpisodeMemory:
 
     def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int):
         self.memory = ReplayMemory(capacity, frame_shape, stack, seed)
-        self.returns = np.zeros(capacity)
-        self.priority = np.zeros(capacity)  # 0: not sampleable (no return yet, overwritten, or no action)
+        self.returns = np.zeros(capacity, dtype=np.float32)
+        # each step's draw weight, ((R - V)+ + EPS) ** --sil-priority; 0: not sampleable (no return yet,
+        # overwritten, or no action)
+        self.priority = np.zeros(capacity)
         self.pending: list[int] = []  # logical slots of the episode still running
         self.episode_start = True
 
@@ -76,7 +70,7 @@ class EpisodeMemory:
         slots = np.array(self.pending, dtype=np.int64)
         if len(slots):
             where = slots % memory.capacity
-            self.returns[where] = discounted_returns(memory.rewards[where], bootstrap, gamma)
+            self.returns[where] = nstep_returns(memory.rewards[where], bootstrap, gamma)
             self.priority[where] = start_priority
         self.pending, self.episode_start = [], True
 
@@ -89,7 +83,7 @@ class SelfImitation:
         per_env = cfg.sil_capacity // envs
         self.memories = [EpisodeMemory(per_env, frame_shape, stack, seed + j) for j in range(envs)]
         self.rng = np.random.default_rng(seed)
-        self.max_priority = 1.0
+        self.max_priority = 1.0  # the largest draw weight given so far: a new step's
 
     @property
     def nbytes(self) -> int:
@@ -120,12 +114,13 @@ class SelfImitation:
     def sample(self, batch: int):
         """(memory index, slot) of `batch` steps drawn by priority, ordered memory by memory as batch() returns
         them, or None while none is sampleable."""
-        weights = np.concatenate([m.priority for m in self.memories])
-        held = weights > 0
-        if not held.any():
+        weights = (
+            np.concatenate([m.priority for m in self.memories]) if len(self.memories) > 1 else self.memories[0].priority
+        )
+        total = weights.sum()
+        if total <= 0:
             return None
-        weights = np.where(held, weights**self.cfg.sil_priority, 0.0)
-        flat = np.sort(self.rng.choice(len(weights), size=batch, p=weights / weights.sum()))
+        flat = np.sort(self.rng.choice(len(weights), size=batch, p=weights / total))
         per = len(self.memories[0].priority)
         return flat // per, flat % per
 
@@ -149,11 +144,12 @@ class SelfImitation:
         )
 
     def reprioritize(self, which, slots, gaps: np.ndarray) -> None:
-        """The drawn steps' fresh (R - V)+; a step drawn twice keeps the last."""
+        """The drawn steps' fresh (R - V)+, as draw weights; a step drawn twice keeps the last."""
+        weights = (gaps + EPS) ** self.cfg.sil_priority
         for j, memory in enumerate(self.memories):
             mine = which == j
-            memory.priority[slots[mine]] = gaps[mine] + EPS
-        self.max_priority = max(self.max_priority, float(gaps.max(initial=0.0)) + EPS)
+            memory.priority[slots[mine]] = weights[mine]
+        self.max_priority = max(self.max_priority, float(weights.max(initial=0.0)))
 
 
 def sil_loss(logits, values, actions, returns, value_coef: float, policy: str = "categorical"):

@@ -86,7 +86,7 @@ class Segment(NamedTuple):
     actions: np.ndarray
     rewards: np.ndarray
     terminated: bool
-    ended: bool = False
+    ended: bool
 
 
 class Stats(NamedTuple):

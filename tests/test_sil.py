@@ -7,7 +7,8 @@ import torch
 from gymnasium.wrappers import FrameStackObservation
 
 from a3c.config import Config, ConfigError, parse_args
-from a3c.sil import EPS, EpisodeMemory, SelfImitation, discounted_returns, sil_loss
+from a3c.loss import nstep_returns
+from a3c.sil import EPS, EpisodeMemory, SelfImitation, sil_loss
 from tests.test_dqn import Counter
 
 
@@ -41,7 +42,7 @@ def drive(memory: EpisodeMemory, episodes: int, lengths, n_steps: int, gamma=0.5
 
 
 def test_discounted_returns_by_hand():
-    assert discounted_returns(np.array([1.0, 2.0, 3.0]), 4.0, 0.5).tolist() == [
+    assert nstep_returns(np.array([1.0, 2.0, 3.0]), 4.0, 0.5).tolist() == [
         1 + 0.5 * 2 + 0.25 * 3 + 0.125 * 4,
         2 + 0.5 * 3 + 0.25 * 4,
         3 + 0.5 * 4,

@@ -162,7 +162,7 @@ def main(argv=None) -> int:
         for algo in args.algo:
             for coef in args.anchor_coef:
                 for count in args.envs_per_worker:
-                    for sil in args.sil_coef if algo == "a3c" else [0.0]:
+                    for sil in args.sil_coef:  # only A3C's: --algo ddqn with it is refused above
                         r = measure(k, args.seconds, coef, count, algo, sil)
                         print(
                             f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {sil:>4g} {r['frames_per_s']:9.1f} "

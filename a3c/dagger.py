@@ -54,6 +54,11 @@ class Pretrain:
     max_states: int = 60_000
     """the dataset's capacity in agent steps (an observation of 4 x 96 x 96 bytes: 60,000 are 2.2 GB); once
     full, each new state replaces the oldest"""
+    labels: Literal["dithered", "soft"] = "dithered"
+    """what the learner is taught for each state: dithered, the discretised expert's action there (its
+    dithered steering makes the same picture carry different labels, which caps the accuracy near 0.6); soft,
+    the frequencies that dithering gives (a3c.expert.soft_label), which the picture alone decides. The
+    mixture's expert steps act on the dithered action either way"""
     critic: Literal["returns", "none"] = "returns"
     """returns: the value head also learns each state's discounted return (--gamma, --reward-scale) under
     the mixture that drove, bootstrapped at the 1,000-frame limit with its own estimate; none: only the policy
@@ -91,20 +96,22 @@ def targets(rewards: np.ndarray, truncated: bool, last_value: float, gamma: floa
 
 class EpisodeMessage(Message):
     """One episode, worker -> rank 0, in one flat float32 buffer:
-    [steps, truncated, expert steps, frames (int32) | return | labels (int32) | targets | observations (bytes)].
+    [steps, truncated, expert steps, frames (int32) | return | labels | targets | observations (bytes)], a label
+    being the expert's distribution over the n_actions actions (one-hot for a dithered label).
     The uint8 observations travel as the float32 buffer's bytes, padded to whole float32 words."""
 
     STEPS, TRUNCATED, EXPERT, FRAMES, RETURN = 0, 1, 2, 3, 4
     HEADER = 5
 
-    def __init__(self, obs_shape: tuple[int, ...], action_repeat: int):
+    def __init__(self, obs_shape: tuple[int, ...], action_repeat: int, n_actions: int):
         self.obs_shape, self.cap = tuple(obs_shape), max_steps(action_repeat)
         self.obs_bytes = int(np.prod(obs_shape))
         words = -(-self.cap * self.obs_bytes // 4)
-        super().__init__(self.HEADER, 2 * self.cap + words)
-        self.labels = self.payload[: self.cap].view(np.int32)
-        self.targets = self.payload[self.cap : 2 * self.cap]
-        raw = self.payload[2 * self.cap :].view(np.uint8)
+        labels = self.cap * n_actions
+        super().__init__(self.HEADER, labels + self.cap + words)
+        self.labels = self.payload[:labels].reshape(self.cap, n_actions)
+        self.targets = self.payload[labels : labels + self.cap]
+        raw = self.payload[labels + self.cap :].view(np.uint8)
         self.obs = raw[: self.cap * self.obs_bytes].reshape(self.cap, *self.obs_shape)
 
     def write(self, obs, labels, targets_, truncated: bool, expert_steps: int, frames: int, ret: float) -> None:
@@ -120,11 +127,12 @@ class EpisodeMessage(Message):
 
 
 class Dataset:
-    """The aggregated states, labels and critic targets of every round, up to `capacity` (then the oldest go)."""
+    """The aggregated states, label distributions and critic targets of every round, up to `capacity` (then the
+    oldest go)."""
 
-    def __init__(self, capacity: int, obs_shape: tuple[int, ...]):
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...], n_actions: int):
         self.obs = np.empty((capacity, *obs_shape), dtype=np.uint8)
-        self.labels = np.empty(capacity, dtype=np.int64)
+        self.labels = np.empty((capacity, n_actions), dtype=np.float32)
         self.targets = np.empty(capacity, dtype=np.float32)
         self.capacity, self.size, self.next = capacity, 0, 0
         self.added = 0  # every state ever added, replaced ones included
@@ -141,9 +149,9 @@ class Dataset:
 
 
 def supervised_epoch(model, optimizer, data: Dataset, batch_size: int, value_coef: float, critic: bool, rng):
-    """One pass over the dataset in random minibatches: cross-entropy on the expert's labels, plus value_coef
-    times the squared error of the value head against the targets when `critic`. Returns (mean policy loss,
-    mean value loss, accuracy of the policy's argmax), weighted by minibatch size."""
+    """One pass over the dataset in random minibatches: cross-entropy against the expert's label distributions,
+    plus value_coef times the squared error of the value head against the targets when `critic`. Returns (mean
+    policy loss, mean value loss, how often the policy's argmax is the label's), weighted by minibatch size."""
     order = rng.permutation(data.size)
     totals = np.zeros(3)
     for start in range(0, data.size, batch_size):
@@ -156,7 +164,7 @@ def supervised_epoch(model, optimizer, data: Dataset, batch_size: int, value_coe
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        correct = (logits.argmax(dim=-1) == labels).float().sum()
+        correct = (logits.argmax(dim=-1) == labels.argmax(dim=-1)).float().sum()
         totals += len(index) * np.array([policy_loss.item(), value_loss.item(), 0.0])
         totals[2] += float(correct)
     return tuple(float(x) for x in totals / max(data.size, 1))

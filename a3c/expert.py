@@ -15,7 +15,8 @@ are visited, and the car's pose, velocity and wheels. Every frame it
   cost more than that in the tuning seeds (runs/EXPERIMENTS.md).
 
 `discrete(action_set)` maps its command onto a discrete action set, so that it can label states for a discrete
-learner (with the `DISCRETE` settings). The settings were tuned by hand on seeds 1,000,000..1,000,019, the first 20 of the default test seeds;
+learner (with the `DISCRETE` settings); `soft_label` gives the same choice as a distribution over the set. The
+settings were tuned by hand on seeds 1,000,000..1,000,019, the first 20 of the default test seeds;
 runs/EXPERIMENTS.md also scores it on a disjoint block of 100.
 """
 
@@ -139,19 +140,49 @@ class Expert:
                 return True
         return False
 
-    def discrete(self, action_set) -> int:
-        """The index of action_set's action for this step's command: brake if it brakes; otherwise the steering
-        is dithered (sigma-delta): the command's steer is added to a running sum, and a full left or right is
-        taken, and subtracted, whenever the sum reaches +-1/2, else the action whose (steer, gas) is closest. A
-        set with only full steers then steers as much on average as the command asked."""
-        steer, gas, brake = self.command()
+    def discrete(self, action_set, command: np.ndarray | None = None) -> int:
+        """The index of action_set's action for this step's command (`command()`'s unless given): brake if it
+        brakes; otherwise the steering is dithered (sigma-delta): the command's steer is added to a running
+        sum, and a full left or right is taken, and subtracted, whenever the sum reaches +-1/2, else the action
+        whose (steer, gas) is closest. A set with only full steers then steers as much on average as the
+        command asked."""
+        steer, gas, brake = self.command() if command is None else command
         actions = np.asarray(action_set, dtype=np.float64)
         if brake > 0:
             self.steer_sum = 0.0
             return int(np.argmax(actions[:, 2]))
         self.steer_sum += steer
         if abs(self.steer_sum) >= 0.5:
-            index = int(np.argmax(actions[:, 0] * np.sign(self.steer_sum) - 10 * actions[:, 2]))
+            index = _full_steer(actions, self.steer_sum)
             self.steer_sum -= actions[index, 0]
             return index
-        return int(np.argmin(np.linalg.norm(actions[:, :2] - [0.0, gas], axis=1) + 10 * actions[:, 2]))
+        return _straight(actions, gas)
+
+
+def _full_steer(actions: np.ndarray, towards: float) -> int:
+    return int(np.argmax(actions[:, 0] * np.sign(towards) - 10 * actions[:, 2]))
+
+
+def _straight(actions: np.ndarray, gas: float) -> int:
+    return int(np.argmin(np.linalg.norm(actions[:, :2] - [0.0, gas], axis=1) + 10 * actions[:, 2]))
+
+
+def soft_label(command: np.ndarray, action_set) -> np.ndarray:
+    """The discretised expert's choice as a distribution over action_set, with no running sum: the brake if
+    the command brakes; otherwise the full steer towards the command's side with probability |steer| / that
+    action's steer (at most 1) and the straight action `discrete` would take with the rest. These are the
+    frequencies `discrete`'s dithering gives over a stretch of constant command, but they depend only on
+    what the picture shows, where the dithered label also depends on the unseen running sum."""
+    steer, gas, brake = (float(x) for x in command)
+    actions = np.asarray(action_set, dtype=np.float64)
+    probs = np.zeros(len(actions), dtype=np.float32)
+    if brake > 0:
+        probs[int(np.argmax(actions[:, 2]))] = 1.0
+        return probs
+    share = 0.0
+    if steer != 0:
+        side = _full_steer(actions, steer)
+        share = min(1.0, abs(steer) / abs(actions[side, 0]))
+        probs[side] += share
+    probs[_straight(actions, gas)] += 1.0 - share
+    return probs

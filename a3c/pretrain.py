@@ -90,7 +90,7 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
     from a3c import comm
     from a3c.config import worker_seed
     from a3c.dagger import EpisodeMessage, targets
-    from a3c.expert import DISCRETE, Expert
+    from a3c.expert import DISCRETE, Expert, soft_label
     from a3c.model import build_model, flatten_parameters, num_parameters, sample_action
 
     env = envs.make_env_from_config(cfg)()
@@ -101,7 +101,8 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
     msg, ints = orders.buf, orders.ints
     flatten_parameters(model, orders.payload, np.zeros(n, np.float32))
     model.requires_grad_(False)
-    out = EpisodeMessage(env.observation_space.shape, cfg.action_repeat)
+    out = EpisodeMessage(env.observation_space.shape, cfg.action_repeat, len(action_set))
+    one_hot = np.eye(len(action_set), dtype=np.float32)
     expert, rng = Expert(DISCRETE), np.random.default_rng(worker_seed(cfg.seed, world.rank))
     torch.manual_seed(worker_seed(cfg.seed, world.rank))  # the learner's samples
     driven, poll = 0, cfg.poll_interval
@@ -121,15 +122,16 @@ def run_worker(cfg: Config, options: Pretrain, world, stop: StopRequest) -> int:
             driven += 1
             observations, labels, rewards, from_expert = [], [], [], 0
             while True:
-                label = expert.discrete(action_set)
+                command = expert.command()
+                chosen = expert.discrete(action_set, command)
                 if rng.random() < msg[R_BETA]:
-                    action, from_expert = label, from_expert + 1
+                    action, from_expert = chosen, from_expert + 1
                 else:
                     with torch.no_grad():
                         logits = model(torch.from_numpy(obs[None]))[0]
                     action = int(sample_action(logits) if options.learner == "sample" else logits.argmax())
                 observations.append(obs)
-                labels.append(label)
+                labels.append(soft_label(command, action_set) if options.labels == "soft" else one_hot[chosen])
                 obs, reward, terminated, truncated, info = env.step(action)
                 rewards.append(reward)
                 if terminated or truncated:
@@ -170,8 +172,8 @@ def run_master(cfg: Config, options: Pretrain, world, stop: StopRequest) -> dict
     out = orders.buf
     flatten_parameters(model, orders.payload, np.zeros(n, np.float32))
     optimizer = torch.optim.Adam(model.parameters(), lr=options.bc_lr)
-    data, rng = Dataset(options.max_states, obs_shape), np.random.default_rng(cfg.seed)
-    inboxes = [EpisodeMessage(obs_shape, cfg.action_repeat) for _ in range(1, world.size)]
+    data, rng = Dataset(options.max_states, obs_shape, n_actions), np.random.default_rng(cfg.seed)
+    inboxes = [EpisodeMessage(obs_shape, cfg.action_repeat, n_actions) for _ in range(1, world.size)]
     writer = SummaryWriter(log_dir=str(run_dir))
     writer.add_text("hyperparameters", config.hparams_markdown(cfg))
     start, frames, updates, rounds, poll = time.monotonic(), 0, 0, [], cfg.poll_interval

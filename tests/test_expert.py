@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import envs
-from a3c.expert import Expert, Settings
+from a3c.expert import Expert, Settings, soft_label
 from envs.car_racing import FastCarRacing
 from tests.conftest import ROOT
 
@@ -68,6 +68,26 @@ def test_a_partial_steer_is_dithered_into_full_ones(monkeypatch):
     chosen = [expert.discrete(envs.ACTION_SETS["default"]) for _ in range(6)]
     assert chosen == [0, 3, 0, 0, 3, 0]
     assert expert.steer_sum == pytest.approx(-0.2)
+
+
+def test_a_soft_label_gives_the_dithering_s_frequencies():
+    """soft_label by hand, and against discrete()'s sigma-delta: a steer of 0.3 for ten steps gives the sums
+    0.3, 0.6 (right), -0.1, 0.2, 0.5 (right), -0.2, 0.1, 0.4, 0.7 (right), 0.0: three rights in ten, the 0.3 of
+    right that soft_label gives at once."""
+    default, stock5 = envs.ACTION_SETS["default"], envs.ACTION_SETS["stock5"]  # stock5 steers at most 0.6
+    cases = [
+        ((0.3, 1.0, 0.0), default, [0.7, 0.0, 0.0, 0.3]),
+        ((-0.8, 0.6, 0.0), default, [0.2, 0.0, 0.8, 0.0]),
+        ((0.3, 0.0, 0.8), default, [0.0, 1.0, 0.0, 0.0]),  # any brake is the brake
+        ((0.0, 1.0, 0.0), default, [1.0, 0.0, 0.0, 0.0]),
+        ((0.3, 0.2, 0.0), stock5, [0.0, 0.0, 0.5, 0.5, 0.0]),  # half of stock5's right, half its gas of 0.2
+        ((-0.9, 0.0, 0.0), stock5, [0.0, 1.0, 0.0, 0.0, 0.0]),  # more than it can steer: all left
+    ]
+    for command, actions, expected in cases:
+        assert soft_label(np.array(command), actions).tolist() == pytest.approx(expected), command
+    expert, command = Expert(), np.array([0.3, 1.0, 0.0], dtype=np.float32)
+    chosen = [expert.discrete(default, command) for _ in range(10)]
+    assert np.bincount(chosen, minlength=4).tolist() == [7, 0, 0, 3]
 
 
 def evaluate(*args):

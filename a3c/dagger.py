@@ -54,11 +54,12 @@ class Pretrain:
     max_states: int = 60_000
     """the dataset's capacity in agent steps (an observation of 4 x 96 x 96 bytes: 60,000 are 2.2 GB); once
     full, each new state replaces the oldest"""
-    labels: Literal["dithered", "soft"] = "dithered"
-    """what the learner is taught for each state: dithered, the discretised expert's action there (its
-    dithered steering makes the same picture carry different labels, which caps the accuracy near 0.6); soft,
-    the frequencies that dithering gives (a3c.expert.soft_label), which the picture alone decides. The
-    mixture's expert steps act on the dithered action either way"""
+    labels: Literal["soft", "dithered"] = "soft"
+    """what the learner is taught for each state: soft, the frequencies of the discretised expert's actions
+    that its dithered steering gives for the state's command (a3c.expert.soft_label), which the picture alone
+    decides; dithered, the action it took there, which also depends on its unseen running sum, so that the
+    same picture carries different labels. Soft scored 76 more greedy over the 100 test seeds
+    (runs/EXPERIMENTS.md). The mixture's expert steps take the dithered action either way"""
     critic: Literal["returns", "none"] = "returns"
     """returns: the value head also learns each state's discounted return (--gamma, --reward-scale) under
     the mixture that drove, bootstrapped at the 1,000-frame limit with its own estimate; none: only the policy

@@ -123,7 +123,7 @@ def test_soft_labels_are_learned_as_frequencies():
 def test_bad_options_are_refused_in_one_line():
     cfg, options = parse_args(["--rounds", "2", "--hidden-size", "64"])
     assert options.rounds == 2 and cfg.hidden_size == 64
-    assert parse_args(["--labels", "soft"])[1].labels == "soft"
+    assert options.labels == "soft" and parse_args(["--labels", "dithered"])[1].labels == "dithered"
     for argv, name in ((["--rounds", "0"], "--rounds"), (["--beta-decay", "1.5"], "--beta-decay")):
         with pytest.raises(ConfigError, match=name):
             parse_args(argv)

@@ -26,7 +26,7 @@ def test_the_launcher_runs_pretraining_and_refuses_its_bad_input_in_one_line(tmp
 
 def test_pretraining_under_mpirun_writes_a_checkpoint_that_evaluate_and_a3c_take(mpirun, tmp_path):
     run_dir = tmp_path / "pre"
-    args = f"--run-dir {run_dir} --rounds 2 --episodes-per-round 3 --epochs 1 --seed 5 --labels soft".split()
+    args = f"--run-dir {run_dir} --rounds 2 --episodes-per-round 3 --epochs 1 --seed 5".split()
     result = mpirun(3, "-m", "a3c.pretrain", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())

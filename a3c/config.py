@@ -626,9 +626,11 @@ def check_run_dir(run_dir: Path) -> None:
             raise ConfigError(f"--run-dir {run_dir} cannot be created ({e.strerror or e})") from None
 
 
-def write_config(cfg: Config, run_dir: Path, world_size: int, resumed_at: int | None = None, changes=None, auto=None):
-    """config.json: the config in force, the seeds, which values were chosen from the worker count, and on a
-    resume a record of where and what changed."""
+def write_config(
+    cfg: Config, run_dir: Path, world_size: int, resumed_at: int | None = None, changes=None, auto=None, init=None
+):
+    """config.json: the config in force, the seeds, which values were chosen from the worker count, what the
+    network of --init-from had cost (`init_record`), and on a resume a record of where and what changed."""
     path = run_dir / "config.json"
     resumes, saved = [], {}
     if resumed_at is not None:
@@ -641,9 +643,21 @@ def write_config(cfg: Config, run_dir: Path, world_size: int, resumed_at: int | 
         "world_size": world_size,
         "seeds": {"master": cfg.seed, "workers": {str(r): worker_seed(cfg.seed, r) for r in range(1, world_size)}},
         "auto": saved.get("auto", {}) if auto is None else auto,
+        "init_from": saved.get("init_from", {}) if init is None else init,
         "resumes": resumes,
     }
     write_json(path, data, indent=2)
+
+
+def init_record(path: Path, state: dict) -> dict:
+    """What the network a run starts from cost: the env frames it was trained or pretrained on and the seconds
+    that took, from its checkpoint. a3c.tools.efficiency counts those frames in the run's budget."""
+    return {
+        "checkpoint": str(path),
+        "pretrained": "pretrain" in state,
+        "frames": int(state.get("frames", 0)),
+        "trained_seconds": float(state.get("trained_seconds", 0.0)),
+    }
 
 
 def write_json(path: Path, data, indent: int | None = None) -> None:

@@ -243,6 +243,7 @@ def run_master(cfg: Config, options: Pretrain, world, stop: StopRequest) -> dict
         state = {
             "model": {k: v.clone() for k, v in model.state_dict().items()},
             "optimizer": optimizer.state_dict(), "frames": frames, "updates": updates, "config": cfg.to_dict(),
+            "trained_seconds": time.monotonic() - start,
             "obs_shape": list(obs_shape), "n_actions": n_actions, "pretrain": dataclasses.asdict(options),
             "rounds": rounds, "episodes": sum(x["episodes"] for x in rounds), "returns": [],
         }  # fmt: skip

@@ -68,17 +68,19 @@ def prepare(argv: list[str], world_size: int):
     """Rank 0's checks before any worker starts: (config, checkpoint state or None, changes on resume)."""
     cfg = config.parse_args(argv)
     if not cfg.resume:
+        init = {}
         if cfg.init_from:
             from pathlib import Path
 
-            checked_checkpoint(Path(cfg.init_from), cfg, "--init-from", "this run's options give")
+            path = Path(cfg.init_from)
+            init = config.init_record(path, checked_checkpoint(path, cfg, "--init-from", "this run's options give"))
         run_dir = cfg.resolved_run_dir()
         config.check_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         cfg.run_dir = str(run_dir)
         chosen = config.auto_settings(cfg, world_size - 1)
         cfg = dataclasses.replace(cfg, **chosen)
-        config.write_config(cfg, run_dir, world_size, auto=chosen)
+        config.write_config(cfg, run_dir, world_size, auto=chosen, init=init)
         if chosen:
             print(f"a3c: {config.describe_auto(chosen, world_size - 1)}", flush=True)
         return cfg, None, {}

@@ -1,9 +1,12 @@
 """Frames to a target, the collapse measure, and E(W), on curves small enough to check by hand."""
 
+import json
+
 import numpy as np
 import pytest
+from torch.utils.tensorboard import SummaryWriter
 
-from a3c.tools.efficiency import drop_after, efficiency, frames_to
+from a3c.tools.efficiency import drop_after, efficiency, frames_to, run_row
 
 
 def test_frames_to_a_target_needs_a_full_window():
@@ -36,3 +39,20 @@ def test_efficiency_compares_mean_frames_with_two_workers():
     # 2 workers: 1.1 M on average; 16 workers: 1.375 M; E(16) = 1.1 / 1.375 = 0.8. W=8 never got there.
     assert table[16] == (pytest.approx(0.8), 2, 2) and table[2] == (1.0, 2, 2) and 8 not in table
     assert table[4] == (pytest.approx(2.0), 1, 2)  # from the one seed that reached it, and says so
+
+
+def test_a_run_from_a_pretrained_network_is_charged_its_frames(tmp_path):
+    """Episodes of 100, 400 and 700 at frames 1,000, 2,000 and 3,000; with windows of 1, 400 comes at frame
+    2,000 from scratch, and at 2,000 + 50,000 when config.json says the starting network took 50,000."""
+    for name, init in (("w2-scratch-seed1", None), ("w2-init-seed1", {"frames": 50_000, "pretrained": True})):
+        run = tmp_path / name
+        writer = SummaryWriter(log_dir=str(run))
+        for frame, value in ((1000, 100.0), (2000, 400.0), (3000, 700.0)):
+            writer.add_scalar("charts/episodic_return", value, frame)
+        writer.close()
+        if init:
+            (run / "config.json").write_text(json.dumps({"config": {}, "init_from": init}))
+        row = run_row(run, [400], window=1, level=700)
+        offset = init["frames"] if init else 0
+        assert row["to"]["400"] == 2000 + offset and row["init_frames"] == offset
+        assert row["frames"] == 3000 + offset

@@ -44,6 +44,10 @@ def test_pretraining_under_mpirun_writes_a_checkpoint_that_evaluate_and_a3c_take
     started = mpirun(2, "-m", "a3c.train", "--init-from", str(run_dir / "checkpoints" / "last.pt"), "--run-dir",
                      str(rl), "--total-frames", "400", timeout=600)  # fmt: skip
     assert started.returncode == 0, started.stdout[-3000:] + started.stderr[-3000:]
+    # what the starting network cost is on record, for a3c.tools.efficiency to charge
+    init = json.loads((rl / "config.json").read_text())["init_from"]
+    assert init["pretrained"] and init["frames"] == summary["frames"] > 0
+    assert 0 < init["trained_seconds"] <= summary["wall_seconds"]
     # a refusal before any rank drives: an existing run folder
     again = mpirun(2, "-m", "a3c.pretrain", *args, timeout=600)
     assert again.returncode == 2 and "already holds a run" in again.stderr

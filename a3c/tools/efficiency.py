@@ -7,6 +7,10 @@ first reached each target, the largest fall of the moving average below its runn
 reached --drop-after (the collapse measure: "never more than 150 below its best"), and its final score if an
 a3c.evaluate JSON (eval.json) sits in the folder. Then, per variant and target, the data efficiency
 E(W) = (frames 2 workers need, mean over their seeds) / (frames W workers need, mean over their seeds).
+
+A run started with --init-from is charged what its starting network cost: the frames recorded in its
+config.json's init_from (those of the pretraining, the expert's included, or of the run it came from) are added
+to every frame count, so that frames to a target compare with a run from scratch.
 """
 
 from __future__ import annotations
@@ -42,6 +46,14 @@ def drop_after(returns: np.ndarray, window: int, level: float) -> float | None:
     return float((np.maximum.accumulate(rest) - rest).max())
 
 
+def init_frames(run_dir: Path) -> int:
+    """The frames the run's starting network was trained on (config.json's init_from), 0 from scratch."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        return 0
+    return int(json.loads(path.read_text()).get("init_from", {}).get("frames", 0))
+
+
 def run_row(run_dir: Path, targets: list[float], window: int, level: float, name: str = "") -> dict | None:
     """The row of one run, named by its folder or by `name`; None if the name is not w<W>-<variant>-seed<S>."""
     name = name or run_dir.name
@@ -51,12 +63,15 @@ def run_row(run_dir: Path, targets: list[float], window: int, level: float, name
     if not run_dir.is_dir():
         raise ValueError(f"{run_dir}: no such run folder")
     frames, _, returns = episode_curve(run_dir)
+    charged = init_frames(run_dir)
+    frames = frames + charged
     row = {
         "run": name,
         "workers": int(match.group(1)),
         "variant": match.group(2),
         "seed": int(match.group(3)),
         "frames": int(frames[-1]),
+        "init_frames": charged,
         "to": {f"{t:g}": frames_to(frames, returns, window, t) for t in targets},
         "drop_after": drop_after(returns, window, level),
         "final_ma": float(moving_average(returns, window)[-1]),

@@ -42,9 +42,8 @@ class Pretrain:
     """round i takes the expert's action at each step with probability this ** i, else the learner's greedy one"""
     learner: Literal["greedy", "sample"] = "greedy"
     """how the learner acts in the mixture: take its argmax (as a3c.evaluate scores it), or sample from its
-    softmax. The discretised expert dithers its steering (a full left, then straight, then a full left, for a
-    gentle bend), so one picture carries several labels, and the softmax learns their frequencies; but a
-    network pretrained with greedy rounds scored 445.5 greedy and 171.5 sampled (runs/EXPERIMENTS.md)"""
+    softmax, which learns the frequencies of the expert's dithered steering (see --labels); networks pretrained
+    with greedy rounds scored far lower sampled than greedy, with either kind of label (runs/EXPERIMENTS.md)"""
     epochs: int = 4
     """passes over the aggregated dataset after each round"""
     batch_size: int = 128
@@ -58,8 +57,8 @@ class Pretrain:
     """what the learner is taught for each state: soft, the frequencies of the discretised expert's actions
     that its dithered steering gives for the state's command (a3c.expert.soft_label), which the picture alone
     decides; dithered, the action it took there, which also depends on its unseen running sum, so that the
-    same picture carries different labels. Soft scored 76 more greedy over the 100 test seeds
-    (runs/EXPERIMENTS.md). The mixture's expert steps take the dithered action either way"""
+    same picture carries different labels. Soft is the default because it scored higher greedy
+    (runs/EXPERIMENTS.md, "--labels soft"). The mixture's expert steps take the dithered action either way"""
     critic: Literal["returns", "none"] = "returns"
     """returns: the value head also learns each state's discounted return (--gamma, --reward-scale) under
     the mixture that drove, bootstrapped at the 1,000-frame limit with its own estimate; none: only the policy

@@ -128,8 +128,8 @@ class Config:
     """> 0: self-imitation (a3c/sil.py). Each worker keeps a memory of its own past steps and adds, with this
     weight, a loss that imitates the stored actions whose discounted return beat the critic's value, and pulls
     the value up to those returns: a policy that has stopped driving is pulled back to the driving it still
-    remembers, where its own policy gradient has vanished (the memories are not checkpointed: a resume starts
-    them empty); 0: off"""
+    remembers, where its own policy gradient has vanished (a stop before the budget keeps each worker's memory
+    in checkpoints/sil-rank<R>.npz for --resume; after a kill -9 a resume starts them empty); 0: off"""
     sil_batch: int = 32
     """--sil-coef: stored steps in each gradient's self-imitation loss"""
     sil_capacity: int = 50_000

@@ -18,9 +18,17 @@ critic's value of the real last observation, as the n-step returns do. Steps are
 ((R - V)+ + EPS) ** --sil-priority, with (R - V)+ refreshed each time a step is drawn, as in prioritized
 replay; a new step starts at the largest weight held, so it is seen soon. The weights are stored already
 raised to the power, so a draw costs no pass of pow over the memory.
+
+The memories are what a worker has learned from that the network has not absorbed yet, so a run stopped in
+order before its budget (Ctrl-C, a scheduler's signal, a failed worker) keeps each rank's in
+checkpoints/sil-rank<R>.npz, and --resume reads it back. A memory file is used once: a later resume from a
+kill -9 finds none and starts empty, rather than reading memories older than last.pt.
 """
 
 from __future__ import annotations
+
+import os
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -30,6 +38,11 @@ from a3c.loss import nstep_returns
 from a3c.model import policy_distribution
 
 EPS = 1e-3  # keeps every sampleable step drawable once its (R - V)+ is 0
+RING = ("frames", "actions", "rewards", "terminated", "acted", "first")  # a3c.dqn.ReplayMemory's arrays
+
+
+def memory_path(run_dir, rank: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"sil-rank{rank}.npz"
 
 
 class EpisodeMemory:
@@ -108,6 +121,50 @@ class SelfImitation:
         self.reprioritize(*drawn, (returns - values.detach()).clamp(min=0.0).numpy())
         return loss, share
 
+    def save(self, path: Path, frames: int) -> int:
+        """Write every memory to path, uncompressed (frames of road compress, but a stop should not wait on
+        zlib), through a temporary file so that a write cut short leaves no file; returns its bytes."""
+        arrays = {"frames_trained": np.array(frames), "max_priority": np.array(self.max_priority)}
+        for j, m in enumerate(self.memories):
+            for name in RING:
+                arrays[f"m{j}_{name}"] = getattr(m.memory, name)
+            arrays[f"m{j}_added"] = np.array(m.memory.added)
+            arrays[f"m{j}_stack"] = np.array(m.memory.stack)
+            arrays[f"m{j}_returns"], arrays[f"m{j}_priority"] = m.returns, m.priority
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")  # the name rank 0 clears at start if a writer died
+        try:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return path.stat().st_size
+
+    def load(self, path: Path) -> int:
+        """Restore what save() wrote; returns the run frame it was saved at. The episodes that were still
+        running stay unsampleable (their returns never came) and the next step starts a new episode, as the
+        resumed envs do. ValueError, with nothing changed, if the file does not fit these memories."""
+        with np.load(path) as saved:
+            data = {k: saved[k] for k in saved.files}
+        held = sum(k.endswith("_added") for k in data)
+        if held != len(self.memories):
+            raise ValueError(f"it holds {held} env memories, this worker has {len(self.memories)}")
+        for j, m in enumerate(self.memories):
+            if data[f"m{j}_frames"].shape != m.memory.frames.shape or int(data[f"m{j}_stack"]) != m.memory.stack:
+                raise ValueError(
+                    f"it holds {data[f'm{j}_frames'].shape} frames in stacks of {int(data[f'm{j}_stack'])}, "
+                    f"this worker {m.memory.frames.shape} in stacks of {m.memory.stack} (--sil-capacity changed?)"
+                )
+        for j, m in enumerate(self.memories):
+            for name in RING:
+                setattr(m.memory, name, data[f"m{j}_{name}"])
+            m.memory.added = int(data[f"m{j}_added"])
+            m.returns, m.priority = data[f"m{j}_returns"], data[f"m{j}_priority"]
+            m.pending, m.episode_start = [], True
+        self.max_priority = float(data["max_priority"])
+        return int(data["frames_trained"])
+
     def sampleable(self) -> int:
         return int(sum(np.count_nonzero(m.priority) for m in self.memories))
 
@@ -150,6 +207,36 @@ class SelfImitation:
             mine = which == j
             memory.priority[slots[mine]] = weights[mine]
         self.max_priority = max(self.max_priority, float(weights.max(initial=0.0)))
+
+
+def keep_memory(sil: SelfImitation, run_dir, rank: int, frames: int) -> None:
+    """At an orderly stop before the budget: the memory goes to disk for --resume."""
+    path = memory_path(run_dir, rank)
+    try:
+        size = sil.save(path, frames)
+    except OSError as e:
+        print(f"rank {rank}: could not keep the self-imitation memory ({e}); a resume starts it empty", flush=True)
+    else:
+        print(f"rank {rank}: self-imitation memory kept for --resume in {path} ({size / 2**20:,.0f} MiB)", flush=True)
+
+
+def restore_memory(sil: SelfImitation, run_dir, rank: int) -> None:
+    """On --resume: the memory the last orderly stop kept, if it fits; the file is used once."""
+    path = memory_path(run_dir, rank)
+    if not path.exists():
+        print(f"rank {rank}: no self-imitation memory was kept by the last stop; it starts empty", flush=True)
+        return
+    try:
+        frames = sil.load(path)
+    except (OSError, ValueError, KeyError) as e:
+        print(f"rank {rank}: self-imitation memory {path} not used: {e}; it starts empty", flush=True)
+        return
+    path.unlink()
+    print(
+        f"rank {rank}: self-imitation memory restored from the stop at frame {frames:,}: "
+        f"{sil.sampleable():,} steps to draw from",
+        flush=True,
+    )
 
 
 def sil_loss(logits, values, actions, returns, value_coef: float, policy: str = "categorical"):

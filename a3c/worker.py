@@ -38,7 +38,7 @@ from a3c.model import (
     units_fired,
 )
 from a3c.shutdown import StopRequest
-from a3c.sil import SelfImitation
+from a3c.sil import SelfImitation, keep_memory, restore_memory
 from a3c.trust import StepPredictor
 
 
@@ -334,6 +334,9 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
         worker = QWorker(cfg, world.rank, start_frame)
     else:
         worker = Rollout(cfg, world.rank, start_frame)
+    sil = getattr(worker, "sil", None)
+    if sil is not None and start_frame:
+        restore_memory(sil, cfg.run_dir, world.rank)
     faults = injected_faults(world.rank)
     poll, rollouts, failures, reported = cfg.poll_interval, 0, 0, 0
     stopped_at = []
@@ -379,6 +382,9 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
             return stop.exit_code()
         if not comm.wait(recv, poll, give_up=give_up):
             return stop.exit_code()
+    stopped_at_frame = int(worker.params_msg.ints[comm.P_FRAMES])
+    if sil is not None and stopped_at_frame < cfg.total_frames:
+        keep_memory(sil, cfg.run_dir, world.rank, stopped_at_frame)
     for env in worker.envs:
         env.close()
     return 0

@@ -158,6 +158,34 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
     assert any(s < step for s in steps) and any(s > step for s in steps)
 
 
+def test_self_imitation_memories_survive_an_orderly_stop_and_are_used_once(tmp_path):
+    """Each worker's first episode ends at its 1,000th frame. Stopped after that, the resumed workers imitate
+    from their first gradient on, though no new episode of theirs ends until 1,000 frames each after the
+    resume: the memories came back. The budget's end keeps none."""
+    run_dir = tmp_path / "run"
+    sil = ["--sil-coef", "1", "--sil-capacity", "1004"]
+    first = train(run_dir, "--total-frames", "6000", *sil)
+    first.wait_for_frames(2600)
+    os.kill(first.proc.pid, signal.SIGUSR1)
+    assert first.wait(timeout=60) == 128 + signal.SIGUSR1, first.output[-3000:]
+    step = checkpoint.load(run_dir / "checkpoints" / "last.pt")["frames"]
+    for rank in (1, 2):
+        assert (
+            f"rank {rank}: self-imitation memory kept for --resume in {run_dir}/checkpoints/sil-rank{rank}.npz"
+            in first.output
+        )
+    assert step <= 4000  # the resumed part's own episodes end about 2,000 frames after it, within the budget ...
+
+    second = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--log-interval", "0.5"), run_dir)
+    assert second.wait() == 0, second.output[-3000:]
+    for rank in (1, 2):
+        assert f"rank {rank}: self-imitation memory restored from the stop at frame" in second.output
+    # ... so only the restored memories can give the frames before then a self-imitation term
+    resumed = [v for f, v in scalars(run_dir, "losses/sil_loss") if step < f < step + 1800]
+    assert resumed and all(v > 0 for v in resumed), resumed
+    assert not list((run_dir / "checkpoints").glob("*sil-rank*"))
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_mpirun_sh_stops_in_order_on_ctrl_c_and_term(tmp_path, sig, code):
     run_dir = tmp_path / "run"

@@ -8,7 +8,7 @@ from gymnasium.wrappers import FrameStackObservation
 
 from a3c.config import Config, ConfigError, parse_args
 from a3c.loss import nstep_returns
-from a3c.sil import EPS, EpisodeMemory, SelfImitation, sil_loss
+from a3c.sil import EPS, EpisodeMemory, SelfImitation, keep_memory, memory_path, restore_memory, sil_loss
 from tests.test_dqn import Counter
 
 
@@ -148,3 +148,65 @@ def test_bad_self_imitation_options_are_refused_in_one_line(argv, message):
 def test_the_default_memory_is_the_size_the_docstring_gives():
     sil = SelfImitation(Config(sil_coef=1.0), (96, 96), 4, envs=1, seed=0)
     assert sil.nbytes == pytest.approx(0.46e9, rel=0.02)
+
+
+def test_a_saved_memory_comes_back_whole_and_the_running_episode_does_not(tmp_path):
+    cfg = Config(sil_coef=1.0, gamma=0.5)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=2, seed=0)
+    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=j) for j in range(2)]
+    drive(sil.memories[0], episodes=9, lengths=[2, 5, 1, 7, 4], n_steps=3)  # wraps the ring
+    drive(sil.memories[1], episodes=2, lengths=[3, 4], n_steps=2)
+    # an episode still running at the stop: its steps have no return yet
+    sil.memories[1].add(
+        np.full((3, 4, 2, 2), 200, np.uint8), np.array([1, 2]), np.ones(2, np.float32), False, 0, 0.5, 1
+    )
+    sil.max_priority = 2.5
+    before = [(m.priority.copy(), m.returns.copy(), m.memory.added) for m in sil.memories]
+    which = np.concatenate([np.full(np.count_nonzero(m.priority), j) for j, m in enumerate(sil.memories)])
+    slots = np.concatenate([np.flatnonzero(m.priority) for m in sil.memories])
+    drawn = sil.batch(which, slots)
+
+    path = tmp_path / "checkpoints" / "sil-rank1.npz"
+    assert sil.save(path, frames=12_300) == path.stat().st_size
+    assert [p.name for p in path.parent.iterdir()] == ["sil-rank1.npz"]  # no temporary file left
+    back = SelfImitation(cfg, (2, 2), 4, envs=2, seed=5)
+    back.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=9) for _ in range(2)]
+    assert back.load(path) == 12_300 and back.max_priority == 2.5
+    for m, (priority, returns, added) in zip(back.memories, before):
+        np.testing.assert_array_equal(m.priority, priority)
+        np.testing.assert_array_equal(m.returns, returns)
+        assert m.memory.added == added and m.pending == [] and m.episode_start
+    for a, b in zip(back.batch(which, slots), drawn):
+        np.testing.assert_array_equal(a.numpy(), b.numpy())
+    # the resumed env's first observation starts an episode: its stack is its own frame four times, as
+    # FrameStackObservation gives at a reset, never the frames of the episode cut off by the stop
+    first = np.full((4, 2, 2), 77, np.uint8)
+    back.memories[1].add(np.stack([first, first]), np.array([0]), np.ones(1, np.float32), True, 0.0, 0.5, 1.0)
+    slot = back.memories[1].memory.added - 2
+    np.testing.assert_array_equal(back.memories[1].memory.stacks(np.array([slot]))[0], first)
+    assert back.memories[1].returns[slot % 31] == 1.0
+
+
+def test_a_memory_that_does_not_fit_is_refused_and_changes_nothing(tmp_path, capsys):
+    cfg = Config(sil_coef=1.0)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+    drive(sil.memories[0], episodes=3, lengths=[4], n_steps=2)
+    keep_memory(sil, tmp_path, rank=2, frames=500)
+    path = memory_path(tmp_path, 2)
+    assert f"rank 2: self-imitation memory kept for --resume in {path}" in capsys.readouterr().out
+    for other in (
+        [EpisodeMemory(capacity=40, frame_shape=(2, 2), stack=4, seed=0)],
+        [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0) for _ in range(2)],
+    ):
+        fresh = SelfImitation(cfg, (2, 2), 4, envs=len(other), seed=0)
+        fresh.memories = other
+        restore_memory(fresh, tmp_path, rank=2)
+        assert "not used" in capsys.readouterr().out and fresh.sampleable() == 0 and path.exists()
+    # the one that fits is used once: a second resume (after a kill -9, say) starts empty
+    for expected in ("restored from the stop at frame 500: 12 steps to draw from", "it starts empty"):
+        fresh = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+        fresh.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+        restore_memory(fresh, tmp_path, rank=2)
+        assert expected in capsys.readouterr().out
+    assert not path.exists() and fresh.sampleable() == 0

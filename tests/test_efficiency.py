@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
-from a3c.tools.efficiency import drop_after, efficiency, frames_to, run_row
+from a3c.tools.efficiency import drop_after, efficiency, frames_to, main, run_row
 
 
 def test_frames_to_a_target_needs_a_full_window():
@@ -39,6 +39,28 @@ def test_efficiency_compares_mean_frames_with_two_workers():
     # 2 workers: 1.1 M on average; 16 workers: 1.375 M; E(16) = 1.1 / 1.375 = 0.8. W=8 never got there.
     assert table[16] == (pytest.approx(0.8), 2, 2) and table[2] == (1.0, 2, 2) and 8 not in table
     assert table[4] == (pytest.approx(2.0), 1, 2)  # from the one seed that reached it, and says so
+
+
+def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsys):
+    def row(variant, w, seed, to800):
+        return {"variant": variant, "workers": w, "seed": seed, "to": {"800": to800}}
+
+    rows = [row("old", 2, 1, 2.6e6), row("old", 2, 2, 2.8e6), row("old", 16, 1, None)]
+    rows += [row("new", 2, 1, 3.5e6), row("new", 2, 2, None), row("new", 16, 1, 3.6e6), row("new", 16, 2, 3.2e6)]
+    own = efficiency(rows, [800])["new"]["800"]
+    assert own[16] == (pytest.approx(3.5 / 3.4), 2, 2)  # against its own one 2-worker seed that got there
+    table = efficiency(rows, [800], baseline="old")
+    # the old recipe's 2 workers: 2.7 M on average; the new one's 16: 3.4 M; E(16) = 2.7 / 3.4
+    assert table["new"]["800"][16] == (pytest.approx(2.7 / 3.4), 2, 2)
+    assert table["new"]["800"][2] == (1.0, 2, 2)  # the baseline's two seeds, not the variant's
+    # a baseline with no 2-worker run is refused in one line
+    run = tmp_path / "w2-new-seed1"
+    writer = SummaryWriter(log_dir=str(run))
+    writer.add_scalar("charts/episodic_return", 100.0, 1000)
+    writer.close()
+    assert main([str(tmp_path), "--targets", "50", "--window", "1", "--baseline", "default"]) == 2
+    assert "--baseline default: no 2-worker run of that variant" in capsys.readouterr().err
+    assert main([str(tmp_path), "--targets", "50", "--window", "1", "--baseline", "new"]) == 0
 
 
 def test_a_run_from_a_pretrained_network_is_charged_its_frames(tmp_path):

@@ -84,29 +84,43 @@ def run_row(run_dir: Path, targets: list[float], window: int, level: float, name
     return row
 
 
-def efficiency(rows: list[dict], targets: list[float]) -> dict:
+def mean_frames(rows: list[dict], variant: str, target: str) -> dict:
+    """{W: (mean frames to the target over the seeds that reached it, those seeds, seeds)} of one variant."""
+    own = [r for r in rows if r["variant"] == variant]
+    means = {}
+    for w in sorted({r["workers"] for r in own}):
+        runs = [r["to"][target] for r in own if r["workers"] == w]
+        reached = [f for f in runs if f is not None]
+        if reached:
+            means[w] = (float(np.mean(reached)), len(reached), len(runs))
+    return means
+
+
+def efficiency(rows: list[dict], targets: list[float], baseline: str | None = None) -> dict:
     """{variant: {target: {W: (E(W), seeds that reached the target, seeds)}}}, from the mean frames to each
     target over the seeds of a (variant, W) that reached it. A run that stopped before a target cannot say
-    when it would have got there, so the count of seeds behind each mean is part of the answer."""
+    when it would have got there, so the count of seeds behind each mean is part of the answer. E(W) divides
+    the 2-worker mean of the variant itself, or with `baseline` that variant's: how a variant at W workers
+    compares with the recipe it would replace at 2. Then the entry for W = 2 is the baseline's own."""
     table: dict = {}
     for variant in sorted({r["variant"] for r in rows}):
-        own = [r for r in rows if r["variant"] == variant]
         for t in (f"{t:g}" for t in targets):
-            means = {}
-            for w in sorted({r["workers"] for r in own}):
-                runs = [r["to"][t] for r in own if r["workers"] == w]
-                reached = [f for f in runs if f is not None]
-                if reached:
-                    means[w] = (float(np.mean(reached)), len(reached), len(runs))
+            means = mean_frames(rows, variant, t)
+            if baseline:
+                means.pop(2, None)
+                base = mean_frames(rows, baseline, t).get(2)
+                if base:
+                    means[2] = base
             if 2 in means:
-                base = means[2][0]
-                table.setdefault(variant, {})[t] = {w: (base / f, k, n) for w, (f, k, n) in means.items()}
+                base_frames = means[2][0]
+                table.setdefault(variant, {})[t] = {w: (base_frames / f, k, n) for w, (f, k, n) in means.items()}
     return table
 
 
-def describe(workers: int, by_workers: dict) -> str:
+def describe(workers: int, by_workers: dict, baseline: str | None = None) -> str:
     e, k, n = by_workers[workers]
-    return f"E({workers}) {e:.2f} ({k} of {n} seeds; 2 workers: {by_workers[2][1]} of {by_workers[2][2]})"
+    two = f"{baseline} at 2 workers" if baseline else "2 workers"
+    return f"E({workers}) {e:.2f} ({k} of {n} seeds; {two}: {by_workers[2][1]} of {by_workers[2][2]})"
 
 
 def format_rows(rows: list[dict], targets: list[float], level: float) -> str:
@@ -162,6 +176,10 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     p.add_argument("--out", type=Path, default=None, help="frames-to-target against workers, as a PNG")
     p.add_argument("--json", type=Path, default=None, help="write the rows and the efficiency table here")
+    p.add_argument(
+        "--baseline", default=None, metavar="VARIANT",
+        help="E(W) against this variant's 2-worker runs instead of each variant's own (e.g. the default's)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     try:
         candidates = [(d, "") for d in sorted(args.folder.iterdir()) if d.is_dir()] if args.folder else []
@@ -190,9 +208,19 @@ def main(argv=None) -> int:
         return 2
     rows.sort(key=lambda r: (r["variant"], r["workers"], r["seed"]))
     print(format_rows(rows, args.targets, args.drop_after))
-    table = efficiency(rows, args.targets)
+    if args.baseline and not any(r["variant"] == args.baseline and r["workers"] == 2 for r in rows):
+        print(
+            f"a3c.tools.efficiency: error: --baseline {args.baseline}: no 2-worker run of that variant", file=sys.stderr
+        )
+        return 2
+    table = efficiency(rows, args.targets, args.baseline)
     for variant, by_target in table.items():
-        cells = [f"MA {t}: " + ", ".join(describe(w, es) for w in sorted(es) if w != 2) for t, es in by_target.items()]
+        if variant == args.baseline:
+            continue
+        cells = [
+            f"MA {t}: " + ", ".join(describe(w, es, args.baseline) for w in sorted(es) if w != 2)
+            for t, es in by_target.items()
+        ]
         cells = [c for c, es in zip(cells, by_target.values()) if len(es) > 1]
         if cells:
             print(f"{variant}: " + "; ".join(cells))

@@ -4,22 +4,29 @@
 # same recipe, so the three committed 2-worker default runs serve both (lag-w15/w2-plain and w15-plain ran a
 # constant lr to a 1.5 M budget, the rest the default linear schedule over 6 M; runs/reference had the guard
 # on, which first acted at 1.54 M frames). w15-plain-seed2 is left out: it was stopped at 0.51 M frames, before
-# any target. Run from the repository root.
+# any target. After the table, E(W) of every variant once more against the default's 2-worker runs
+# (--baseline newdefault): what a variant at W workers gives next to the recipe it would replace. Run from the
+# repository root.
 B=runs/baseline
 S=runs/scaling
-.venv/bin/python -m a3c.tools.efficiency \
-  --run w2-olddefault-seed1=$B/lag-w15/w2-plain --run w2-olddefault-seed2=$B/reference-6M \
-  --run w2-olddefault-seed3=runs/reference --run w15-olddefault-seed1=$B/lag-w15/w15-plain \
-  --run w2-newdefault-seed1=$B/lag-w15/w2-plain --run w2-newdefault-seed2=$B/reference-6M \
-  --run w2-newdefault-seed3=runs/reference --run w16-newdefault-seed1=$S/w16-noguard-seed1 \
-  --run w15-lr2.5e-4-seed1=$B/lag-w15/w15-lr2.5e-4 --run w2-advnorm-seed1=$S/w2-advnorm-seed1 \
-  --run w2-lr5e-4-seed1=$S/w2-lr5e-4-seed1 \
-  --run w2-anchor1-seed2=$S/w2-anchor1-seed2 --run w2-anchor1-seed3=$S/w2-anchor1-seed3 \
-  --run w16-anchor1-seed1=$S/w16-anchor1-seed1 --run w16-anchor1-lr5e-4-seed1=$S/w16-anchor1-lr5e-4-seed1 \
-  --run w2-lrreturn400-seed2=$S/w2-lrreturn400-seed2 \
-  --run w2-envs4-seed2=$S/w2-envs4-seed2 --run w2-envs4-seed3=$S/w2-envs4-seed3 \
-  --run w2-kltarget0.001-seed2=$S/w2-kltarget0.001-seed2 --run w2-kltarget0.003-seed2=$S/w2-kltarget0.003-seed2 \
-  --run w16-kltarget0.003const-seed1=$S/w16-kltarget0.003-constant-seed1 \
-  --run w2-kltarget0.001start700-seed2=$S/w2-kltarget0.001-start700-seed2 \
-  --run w2-sil1-seed2=$S/w2-sil1-seed2 --run w2-sil1-seed3=$S/w2-sil1-seed3 --run w16-sil1-seed1=$S/w16-sil1-seed1 \
-  --targets 100 200 300 500 700 800 --drop-after 700 --out $S/efficiency.png --json $S/efficiency.json "$@"
+RUNS=(
+  --run w2-olddefault-seed1=$B/lag-w15/w2-plain --run w2-olddefault-seed2=$B/reference-6M
+  --run w2-olddefault-seed3=runs/reference --run w15-olddefault-seed1=$B/lag-w15/w15-plain
+  --run w2-newdefault-seed1=$B/lag-w15/w2-plain --run w2-newdefault-seed2=$B/reference-6M
+  --run w2-newdefault-seed3=runs/reference --run w16-newdefault-seed1=$S/w16-noguard-seed1
+  --run w15-lr2.5e-4-seed1=$B/lag-w15/w15-lr2.5e-4 --run w2-advnorm-seed1=$S/w2-advnorm-seed1
+  --run w2-lr5e-4-seed1=$S/w2-lr5e-4-seed1
+  --run w2-anchor1-seed2=$S/w2-anchor1-seed2 --run w2-anchor1-seed3=$S/w2-anchor1-seed3
+  --run w16-anchor1-seed1=$S/w16-anchor1-seed1 --run w16-anchor1-lr5e-4-seed1=$S/w16-anchor1-lr5e-4-seed1
+  --run w2-lrreturn400-seed2=$S/w2-lrreturn400-seed2
+  --run w2-envs4-seed2=$S/w2-envs4-seed2 --run w2-envs4-seed3=$S/w2-envs4-seed3
+  --run w2-kltarget0.001-seed2=$S/w2-kltarget0.001-seed2 --run w2-kltarget0.003-seed2=$S/w2-kltarget0.003-seed2
+  --run w16-kltarget0.003const-seed1=$S/w16-kltarget0.003-constant-seed1
+  --run w2-kltarget0.001start700-seed2=$S/w2-kltarget0.001-start700-seed2
+  --run w2-sil1-seed2=$S/w2-sil1-seed2 --run w2-sil1-seed3=$S/w2-sil1-seed3 --run w16-sil1-seed1=$S/w16-sil1-seed1
+)
+TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
+.venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png --json $S/efficiency.json "$@"
+echo
+echo "against the default's 2-worker runs (--baseline newdefault):"
+.venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --baseline newdefault "$@" | grep -v -e '^w[0-9]' -e '^run '

@@ -88,10 +88,10 @@ class Config:
     entropy_coef: float = 0.01
     """weight of the entropy bonus in the loss (the starting weight with --entropy-target)"""
     entropy_target: float = 0.0
-    """nats; > 0: each worker adapts its entropy weight so that its rollouts' mean policy entropy stays near
-    this (the weight grows while the entropy is below it and shrinks above it), so the policy never settles
-    on a near-deterministic one (the adapted weight is not checkpointed: a resume starts it again from
-    --entropy-coef); 0: the weight stays --entropy-coef"""
+    """nats; > 0: a floor on the policy's entropy. Each worker raises its entropy weight above --entropy-coef
+    while its rollouts' mean entropy is below this, and lowers it back (never below --entropy-coef) once it
+    is above, so the policy never settles on a near-deterministic one (the adapted weight is not
+    checkpointed: a resume starts it again from --entropy-coef); 0: the weight stays --entropy-coef"""
     anchor_coef: float = 0.0
     """> 0: add KL(anchor || policy) to the loss, where the anchor is an exponential average of the parameters
     over the last --anchor-horizon updates, so that a few updates cannot move the policy far from where it has

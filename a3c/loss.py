@@ -101,14 +101,19 @@ class EntropyWeight:
     With a fixed weight the 2-worker runs' policies become nearly deterministic once the car drives (entropy
     0.1 and below), and that is the state every replayed collapse started from (runs/EXPERIMENTS.md). The
     weight's logarithm moves by RATE per nat of the gap at each rollout, as SAC adapts its temperature.
+
+    It is a floor, not a set point: the weight never goes below its start (--entropy-coef). Left free both
+    ways, a policy above the target drove the weight to 1e-4 within 24 k frames and learned at half speed
+    (runs/EXPERIMENTS.md, "`--entropy-target 0.3` from the start").
     """
 
     RATE = 0.05  # a gap of 0.2 nats moves the weight by a factor e (2.7) in 100 rollouts, about 8,000 frames
-    BOUNDS = (1e-4, 1.0)
+    CEILING = 1.0
 
     def __init__(self, start: float, target: float):
         self.target = target
-        self.log_weight = float(np.clip(np.log(start), *np.log(self.BOUNDS)))
+        self.bounds = np.log([start, max(start, self.CEILING)])
+        self.log_weight = float(self.bounds[0])
 
     @property
     def weight(self) -> float:
@@ -117,7 +122,7 @@ class EntropyWeight:
     def update(self, entropy: float) -> None:
         """Fold in one rollout's mean entropy (after its loss used the current weight)."""
         step = self.log_weight + self.RATE * (self.target - entropy)
-        self.log_weight = float(np.clip(step, *np.log(self.BOUNDS)))
+        self.log_weight = float(np.clip(step, *self.bounds))
 
 
 def anchor_weight(coef: float, advantage_rms: float, scale: float) -> float:

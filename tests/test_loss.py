@@ -150,7 +150,7 @@ def test_dormant_units_counts_units_silent_for_a_whole_window():
 def test_entropy_weight_follows_the_gap_to_its_target():
     """log(weight) moves by RATE (0.05) per nat of gap at each rollout: starting at 0.01 with a target of 0.3,
     a rollout at entropy 0.1 gives 0.01 * e^(0.05 * 0.2) = 0.010101; 100 of them give 0.01 * e = 0.027183.
-    Above the target it shrinks the same way, and it stays within [1e-4, 1]."""
+    Above the target it shrinks the same way, never below its start, and never above 1."""
     from a3c.loss import EntropyWeight
 
     w = EntropyWeight(0.01, 0.3)
@@ -161,6 +161,8 @@ def test_entropy_weight_follows_the_gap_to_its_target():
         w.update(0.1)
     assert w.weight == pytest.approx(0.0271828, rel=1e-5)
     w.update(0.3 + 20.0)  # far above: one step of e^-1
+    assert w.weight == pytest.approx(0.01, rel=1e-5)
+    w.update(0.3 + 20.0)  # a floor: a policy above the target keeps --entropy-coef's weight
     assert w.weight == pytest.approx(0.01, rel=1e-5)
     for _ in range(10_000):
         w.update(0.0)

@@ -61,6 +61,13 @@ def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsy
     assert main([str(tmp_path), "--targets", "50", "--window", "1", "--baseline", "default"]) == 2
     assert "--baseline default: no 2-worker run of that variant" in capsys.readouterr().err
     assert main([str(tmp_path), "--targets", "50", "--window", "1", "--baseline", "new"]) == 0
+    png = tmp_path / "plot.png"
+    assert main([str(tmp_path), "--targets", "50", "--out", str(png), "--plot-variants", "old"]) == 2
+    assert "--plot-variants old: no such variant" in capsys.readouterr().err and not png.exists()
+    assert main([str(tmp_path), "--targets", "50", "--out", str(png), "--plot-targets", "60"]) == 2
+    assert "--plot-targets 60: not in --targets" in capsys.readouterr().err and not png.exists()
+    assert main([str(tmp_path), "--targets", "50", "--window", "1", "--out", str(png), "--plot-variants", "new"]) == 0
+    assert png.stat().st_size > 0
 
 
 def test_a_run_from_a_pretrained_network_is_charged_its_frames(tmp_path):

@@ -135,30 +135,37 @@ def format_rows(rows: list[dict], targets: list[float], level: float) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], targets: list[float], out: Path) -> None:
+def plot(rows: list[dict], targets: list[float], out: Path, variants: list[str] | None = None) -> None:
+    """Frames to each target against W, a line through each variant's means; a run that stopped before a
+    target is a hollow triangle at the frames it had, the least it would have needed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(targets), figsize=(4 * len(targets), 3.8), squeeze=False)
-    variants = sorted({r["variant"] for r in rows})
+    variants = variants or sorted({r["variant"] for r in rows})
+    colors = plt.get_cmap("tab20" if len(variants) > 10 else "tab10")
     for ax, t in zip(axes[0], targets):
-        for variant in variants:
-            own = [r for r in rows if r["variant"] == variant and r["to"][f"{t:g}"] is not None]
-            if not own:
-                continue
-            key = f"{t:g}"
-            ws = sorted({r["workers"] for r in own})
-            ax.plot(ws, [np.mean([r["to"][key] for r in own if r["workers"] == w]) / 1e6 for w in ws], "-o",
-                    label=variant, color=f"C{variants.index(variant)}")  # fmt: skip
-            ax.plot([r["workers"] for r in own], [r["to"][key] / 1e6 for r in own], ".", color="gray", ms=4)
+        key = f"{t:g}"
+        for i, variant in enumerate(variants):
+            own = [r for r in rows if r["variant"] == variant]
+            reached = [r for r in own if r["to"][key] is not None]
+            color = colors(i)
+            if reached:
+                ws = sorted({r["workers"] for r in reached})
+                ax.plot(ws, [np.mean([r["to"][key] for r in reached if r["workers"] == w]) / 1e6 for w in ws], "-o",
+                        color=color)  # fmt: skip
+                ax.plot([r["workers"] for r in reached], [r["to"][key] / 1e6 for r in reached], ".", color="gray", ms=4)
+            short = [r for r in own if r["to"][key] is None]
+            ax.plot([r["workers"] for r in short], [r["frames"] / 1e6 for r in short], "^", mfc="none", color=color)
         ax.set_title(f"moving average {t:g}")
         ax.set_xlabel("workers")
         ax.set_xscale("log", base=2)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("frames to reach it (millions)")
-    handles = [plt.Line2D([], [], color=f"C{i}", marker="o", label=v) for i, v in enumerate(variants)]
+    handles = [plt.Line2D([], [], color=colors(i), marker="o", label=v) for i, v in enumerate(variants)]
+    handles.append(plt.Line2D([], [], color="gray", marker="^", mfc="none", ls="", label="stopped before it"))
     axes[0][0].legend(handles=handles, fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=90)
@@ -176,6 +183,8 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     p.add_argument("--out", type=Path, default=None, help="frames-to-target against workers, as a PNG")
     p.add_argument("--json", type=Path, default=None, help="write the rows and the efficiency table here")
+    p.add_argument("--plot-variants", nargs="+", default=None, metavar="VARIANT", help="--out: only these (all)")
+    p.add_argument("--plot-targets", type=float, nargs="+", default=None, help="--out: only these (--targets)")
     p.add_argument(
         "--baseline", default=None, metavar="VARIANT",
         help="E(W) against this variant's 2-worker runs instead of each variant's own (e.g. the default's)",
@@ -207,12 +216,20 @@ def main(argv=None) -> int:
         )
         return 2
     rows.sort(key=lambda r: (r["variant"], r["workers"], r["seed"]))
-    print(format_rows(rows, args.targets, args.drop_after))
+    known = {r["variant"] for r in rows}
+    unknown = [v for v in args.plot_variants or [] if v not in known]
+    missing = [t for t in args.plot_targets or [] if t not in args.targets]
+    problem = ""
     if args.baseline and not any(r["variant"] == args.baseline and r["workers"] == 2 for r in rows):
-        print(
-            f"a3c.tools.efficiency: error: --baseline {args.baseline}: no 2-worker run of that variant", file=sys.stderr
-        )
+        problem = f"--baseline {args.baseline}: no 2-worker run of that variant"
+    elif unknown:
+        problem = f"--plot-variants {unknown[0]}: no such variant"
+    elif missing:
+        problem = f"--plot-targets {missing[0]:g}: not in --targets"
+    if problem:
+        print(f"a3c.tools.efficiency: error: {problem}", file=sys.stderr)
         return 2
+    print(format_rows(rows, args.targets, args.drop_after))
     table = efficiency(rows, args.targets, args.baseline)
     for variant, by_target in table.items():
         if variant == args.baseline:
@@ -225,7 +242,7 @@ def main(argv=None) -> int:
         if cells:
             print(f"{variant}: " + "; ".join(cells))
     if args.out:
-        plot(rows, args.targets, args.out)
+        plot(rows, args.plot_targets or args.targets, args.out, args.plot_variants)
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "efficiency": table}, indent=2) + "\n")
     return 0

@@ -4,7 +4,8 @@
 # same recipe, so the three committed 2-worker default runs serve both (lag-w15/w2-plain and w15-plain ran a
 # constant lr to a 1.5 M budget, the rest the default linear schedule over 6 M; runs/reference had the guard
 # on, which first acted at 1.54 M frames). w15-plain-seed2 is left out: it was stopped at 0.51 M frames, before
-# any target. After the table, E(W) of every variant once more against the default's 2-worker runs
+# any target. The plot shows the old default, the new one and self-imitation at 300, 500 and 800; the table
+# has every run. After the table, E(W) of every variant once more against the default's 2-worker runs
 # (--baseline newdefault): what a variant at W workers gives next to the recipe it would replace. Run from the
 # repository root.
 B=runs/baseline
@@ -26,7 +27,8 @@ RUNS=(
   --run w2-sil1-seed2=$S/w2-sil1-seed2 --run w2-sil1-seed3=$S/w2-sil1-seed3 --run w16-sil1-seed1=$S/w16-sil1-seed1
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
-.venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png --json $S/efficiency.json "$@"
+.venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \
+  --plot-variants olddefault newdefault sil1 --plot-targets 300 500 800 --json $S/efficiency.json "$@"
 echo
 echo "against the default's 2-worker runs (--baseline newdefault):"
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --baseline newdefault "$@" | grep -v -e '^w[0-9]' -e '^run '

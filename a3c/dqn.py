@@ -21,6 +21,8 @@ class ReplayMemory:
     FrameStackObservation at a reset, the first frame stands in for the frames before it.
     """
 
+    ARRAYS = ("frames", "actions", "rewards", "terminated", "acted", "first")  # one entry a slot each
+
     def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int = 0):
         self.capacity, self.stack = capacity, stack
         self.frames = np.zeros((capacity, *frame_shape), dtype=np.uint8)
@@ -34,8 +36,7 @@ class ReplayMemory:
 
     @property
     def nbytes(self) -> int:
-        arrays = (self.frames, self.actions, self.rewards, self.terminated, self.acted, self.first)
-        return sum(a.nbytes for a in arrays)
+        return sum(getattr(self, name).nbytes for name in self.ARRAYS)
 
     def __len__(self) -> int:
         return min(self.added, self.capacity)

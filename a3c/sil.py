@@ -38,7 +38,6 @@ from a3c.loss import nstep_returns
 from a3c.model import policy_distribution
 
 EPS = 1e-3  # keeps every sampleable step drawable once its (R - V)+ is 0
-RING = ("frames", "actions", "rewards", "terminated", "acted", "first")  # a3c.dqn.ReplayMemory's arrays
 
 
 def memory_path(run_dir, rank: int) -> Path:
@@ -126,7 +125,7 @@ class SelfImitation:
         zlib), through a temporary file so that a write cut short leaves no file; returns its bytes."""
         arrays = {"frames_trained": np.array(frames), "max_priority": np.array(self.max_priority)}
         for j, m in enumerate(self.memories):
-            for name in RING:
+            for name in ReplayMemory.ARRAYS:
                 arrays[f"m{j}_{name}"] = getattr(m.memory, name)
             arrays[f"m{j}_added"] = np.array(m.memory.added)
             arrays[f"m{j}_stack"] = np.array(m.memory.stack)
@@ -157,7 +156,7 @@ class SelfImitation:
                     f"this worker {m.memory.frames.shape} in stacks of {m.memory.stack} (--sil-capacity changed?)"
                 )
         for j, m in enumerate(self.memories):
-            for name in RING:
+            for name in ReplayMemory.ARRAYS:
                 setattr(m.memory, name, data[f"m{j}_{name}"])
             m.memory.added = int(data[f"m{j}_added"])
             m.returns, m.priority = data[f"m{j}_returns"], data[f"m{j}_priority"]

@@ -171,6 +171,20 @@ def plot(rows: list[dict], targets: list[float], out: Path, variants: list[str] 
     fig.savefig(out, dpi=90)
 
 
+def print_efficiency(table: dict, baseline: str | None = None) -> None:
+    """One line a variant that has runs at W > 2 for some target (the baseline itself left out)."""
+    for variant, by_target in table.items():
+        if variant == baseline:
+            continue
+        cells = [
+            f"MA {t}: " + ", ".join(describe(w, es, baseline) for w in sorted(es) if w != 2)
+            for t, es in by_target.items()
+            if len(es) > 1
+        ]
+        if cells:
+            print(f"{variant}: " + "; ".join(cells))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="a3c.tools.efficiency", description=__doc__.split("\n\n")[0])
     p.add_argument("folder", type=Path, nargs="?", help="a folder of run folders named w<W>-<variant>-seed<S>")
@@ -187,7 +201,7 @@ def main(argv=None) -> int:
     p.add_argument("--plot-targets", type=float, nargs="+", default=None, help="--out: only these (--targets)")
     p.add_argument(
         "--baseline", default=None, metavar="VARIANT",
-        help="E(W) against this variant's 2-worker runs instead of each variant's own (e.g. the default's)",
+        help="also E(W) against this variant's 2-worker runs, after each variant's own (e.g. the default's)",
     )  # fmt: skip
     args = p.parse_args(argv)
     try:
@@ -230,21 +244,20 @@ def main(argv=None) -> int:
         print(f"a3c.tools.efficiency: error: {problem}", file=sys.stderr)
         return 2
     print(format_rows(rows, args.targets, args.drop_after))
-    table = efficiency(rows, args.targets, args.baseline)
-    for variant, by_target in table.items():
-        if variant == args.baseline:
-            continue
-        cells = [
-            f"MA {t}: " + ", ".join(describe(w, es, args.baseline) for w in sorted(es) if w != 2)
-            for t, es in by_target.items()
-        ]
-        cells = [c for c, es in zip(cells, by_target.values()) if len(es) > 1]
-        if cells:
-            print(f"{variant}: " + "; ".join(cells))
+    table = efficiency(rows, args.targets)
+    print_efficiency(table)
+    against = None
+    if args.baseline:
+        against = efficiency(rows, args.targets, args.baseline)
+        print(f"\nagainst {args.baseline}'s 2-worker runs (--baseline):")
+        print_efficiency(against, args.baseline)
     if args.out:
         plot(rows, args.plot_targets or args.targets, args.out, args.plot_variants)
     if args.json:
-        args.json.write_text(json.dumps({"rows": rows, "efficiency": table}, indent=2) + "\n")
+        data = {"rows": rows, "efficiency": table}
+        if against is not None:
+            data["efficiency_against_baseline"] = {"baseline": args.baseline, "table": against}
+        args.json.write_text(json.dumps(data, indent=2) + "\n")
     return 0
 
 

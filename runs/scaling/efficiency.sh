@@ -29,7 +29,5 @@ RUNS=(
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \
-  --plot-variants olddefault newdefault sil1 --plot-targets 300 500 800 --json $S/efficiency.json "$@"
-echo
-echo "against the default's 2-worker runs (--baseline newdefault):"
-.venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --baseline newdefault "$@" | grep -v -e '^w[0-9]' -e '^run '
+  --plot-variants olddefault newdefault sil1 --plot-targets 300 500 800 --baseline newdefault \
+  --json $S/efficiency.json "$@"

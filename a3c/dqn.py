@@ -5,6 +5,8 @@ The worker that uses them is a3c/dqn_worker.py; rank 0 applies its gradients exa
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import torch
 from torch.nn import functional as F
@@ -21,22 +23,29 @@ class ReplayMemory:
     FrameStackObservation at a reset, the first frame stands in for the frames before it.
     """
 
-    ARRAYS = ("frames", "actions", "rewards", "terminated", "acted", "first")  # one entry a slot each
+    # one entry a slot each; "acted": the slot has an action (it is not an episode's last)
+    SLOT: ClassVar[dict] = {
+        "frames": np.uint8, "actions": np.int64, "rewards": np.float32, "terminated": bool, "acted": bool, "first": bool
+    }  # fmt: skip
+    ARRAYS = tuple(SLOT)
 
     def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int = 0):
         self.capacity, self.stack = capacity, stack
-        self.frames = np.zeros((capacity, *frame_shape), dtype=np.uint8)
-        self.actions = np.zeros(capacity, dtype=np.int64)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=bool)
-        self.acted = np.zeros(capacity, dtype=bool)  # the slot has an action (it is not an episode's last)
-        self.first = np.zeros(capacity, dtype=bool)
+        for name, dtype in self.SLOT.items():
+            shape = (capacity, *frame_shape) if name == "frames" else (capacity,)
+            setattr(self, name, np.zeros(shape, dtype=dtype))
         self.added = 0  # slots ever written; slot L lives at L % capacity until L + capacity overwrites it
         self.rng = np.random.default_rng(seed)
 
     @property
     def nbytes(self) -> int:
         return sum(getattr(self, name).nbytes for name in self.ARRAYS)
+
+    @classmethod
+    def slot_bytes(cls, frame_shape: tuple[int, ...]) -> int:
+        """What one slot costs, so that a memory's size is known before it is built."""
+        frame = int(np.prod(frame_shape))
+        return sum(np.dtype(dtype).itemsize * (frame if name == "frames" else 1) for name, dtype in cls.SLOT.items())
 
     def __len__(self) -> int:
         return min(self.added, self.capacity)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -47,14 +48,20 @@ def memory_path(run_dir, rank: int) -> Path:
 class EpisodeMemory:
     """One env's steps and, once their episode has ended, their returns and priorities."""
 
+    # beside the ring's own: each step's return, and its draw weight, ((R - V)+ + EPS) ** --sil-priority (0: not
+    # sampleable: no return yet, overwritten, or no action)
+    SLOT: ClassVar[dict] = {"returns": np.float32, "priority": np.float64}
+
     def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int):
         self.memory = ReplayMemory(capacity, frame_shape, stack, seed)
-        self.returns = np.zeros(capacity, dtype=np.float32)
-        # each step's draw weight, ((R - V)+ + EPS) ** --sil-priority; 0: not sampleable (no return yet,
-        # overwritten, or no action)
-        self.priority = np.zeros(capacity)
+        self.returns = np.zeros(capacity, dtype=self.SLOT["returns"])
+        self.priority = np.zeros(capacity, dtype=self.SLOT["priority"])
         self.pending: list[int] = []  # logical slots of the episode still running
         self.episode_start = True
+
+    @classmethod
+    def slot_bytes(cls, frame_shape: tuple[int, ...]) -> int:
+        return ReplayMemory.slot_bytes(frame_shape) + sum(np.dtype(d).itemsize for d in cls.SLOT.values())
 
     def _observe(self, frame_stack: np.ndarray, first: bool) -> int:
         memory = self.memory

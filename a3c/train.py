@@ -64,10 +64,24 @@ def configure_rank() -> None:
     torch.set_flush_denormal(True)
 
 
-def prepare(argv: list[str], world_size: int):
-    """Rank 0's checks before any worker starts: (config, checkpoint state or None, changes on resume)."""
+def check_memories(cfg, hosts) -> None:
+    """ConfigError if a host cannot hold its workers' replay or self-imitation memories (a3c/hostmem.py)."""
+    from a3c import hostmem
+
+    if hosts and hostmem.sizing_option(cfg):
+        import envs
+
+        hostmem.check(cfg, envs.spaces(cfg)[0][1:], hosts)
+
+
+def prepare(argv: list[str], world_size: int, hosts=None):
+    """Rank 0's checks before any worker starts: (config, checkpoint state or None, changes on resume). hosts:
+    each rank's (host name, memory available there), for check_memories."""
     cfg = config.parse_args(argv)
     if not cfg.resume:
+        chosen = config.auto_settings(cfg, world_size - 1)
+        cfg = dataclasses.replace(cfg, **chosen)
+        check_memories(cfg, hosts)
         init = {}
         if cfg.init_from:
             from pathlib import Path
@@ -78,8 +92,6 @@ def prepare(argv: list[str], world_size: int):
         config.check_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         cfg.run_dir = str(run_dir)
-        chosen = config.auto_settings(cfg, world_size - 1)
-        cfg = dataclasses.replace(cfg, **chosen)
         config.write_config(cfg, run_dir, world_size, auto=chosen, init=init)
         if chosen:
             print(f"a3c: {config.describe_auto(chosen, world_size - 1)}", flush=True)
@@ -87,6 +99,7 @@ def prepare(argv: list[str], world_size: int):
     from pathlib import Path
 
     cfg, changes = config.resumed_config(Path(cfg.resume), config.given_options(argv))
+    check_memories(cfg, hosts)
     state = checked_checkpoint(
         Path(cfg.resume) / "checkpoints" / "last.pt", cfg, "--resume", "the run's config.json says"
     )
@@ -107,11 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     if world.size < 2:
         return fail("needs at least 2 MPI ranks (rank 0 applies gradients, the rest are workers); use ./mpirun.sh")
 
+    from a3c.hostmem import available_bytes
+
+    hosts = world.gather((MPI.Get_processor_name(), available_bytes()), root=0)
     error = cfg = state = None
     changes: dict = {}
     if world.rank == 0:
         try:
-            cfg, state, changes = prepare(argv, world.size)
+            cfg, state, changes = prepare(argv, world.size, hosts)
         except (ConfigError, OSError) as e:
             error = str(e)
         except SystemExit as e:  # argparse has printed its own one-line message

@@ -128,15 +128,18 @@ class SelfImitation:
         return loss, share
 
     def save(self, path: Path, frames: int) -> int:
-        """Write every memory to path, uncompressed (frames of road compress, but a stop should not wait on
-        zlib), through a temporary file so that a write cut short leaves no file; returns its bytes."""
+        """Write every memory's filled slots to path, uncompressed (frames of road compress, but a stop should
+        not wait on zlib), through a temporary file so that a write cut short leaves no file; returns its
+        bytes. A ring that has not wrapped yet holds its steps in its first slots, and only those are written."""
         arrays = {"frames_trained": np.array(frames), "max_priority": np.array(self.max_priority)}
         for j, m in enumerate(self.memories):
+            filled = len(m.memory)
             for name in ReplayMemory.ARRAYS:
-                arrays[f"m{j}_{name}"] = getattr(m.memory, name)
+                arrays[f"m{j}_{name}"] = getattr(m.memory, name)[:filled]
             arrays[f"m{j}_added"] = np.array(m.memory.added)
+            arrays[f"m{j}_capacity"] = np.array(m.memory.capacity)
             arrays[f"m{j}_stack"] = np.array(m.memory.stack)
-            arrays[f"m{j}_returns"], arrays[f"m{j}_priority"] = m.returns, m.priority
+            arrays[f"m{j}_returns"], arrays[f"m{j}_priority"] = m.returns[:filled], m.priority[:filled]
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp")  # the name rank 0 clears at start if a writer died
         try:
@@ -157,16 +160,25 @@ class SelfImitation:
         if held != len(self.memories):
             raise ValueError(f"it holds {held} env memories, this worker has {len(self.memories)}")
         for j, m in enumerate(self.memories):
-            if data[f"m{j}_frames"].shape != m.memory.frames.shape or int(data[f"m{j}_stack"]) != m.memory.stack:
+            frames_held = data[f"m{j}_frames"]
+            # files written before partial saves hold the whole ring (and no capacity), filled or not
+            whole = f"m{j}_capacity" not in data
+            capacity = len(frames_held) if whole else int(data[f"m{j}_capacity"])
+            shape, stack = (capacity, *frames_held.shape[1:]), int(data[f"m{j}_stack"])
+            if shape != m.memory.frames.shape or stack != m.memory.stack:
                 raise ValueError(
-                    f"it holds {data[f'm{j}_frames'].shape} frames in stacks of {int(data[f'm{j}_stack'])}, "
-                    f"this worker {m.memory.frames.shape} in stacks of {m.memory.stack} (--sil-capacity changed?)"
+                    f"it holds {shape} frames in stacks of {stack}, this worker {m.memory.frames.shape} in stacks "
+                    f"of {m.memory.stack} (--sil-capacity changed?)"
                 )
+            if not whole and len(frames_held) != min(int(data[f"m{j}_added"]), capacity):
+                raise ValueError(f"its memory {j} holds {len(frames_held)} slots of the {capacity} it says it filled")
         for j, m in enumerate(self.memories):
+            filled = len(data[f"m{j}_frames"])
             for name in ReplayMemory.ARRAYS:
-                setattr(m.memory, name, data[f"m{j}_{name}"])
+                getattr(m.memory, name)[:filled] = data[f"m{j}_{name}"]
             m.memory.added = int(data[f"m{j}_added"])
-            m.returns, m.priority = data[f"m{j}_returns"], data[f"m{j}_priority"]
+            m.returns[:filled], m.priority[:filled] = data[f"m{j}_returns"], data[f"m{j}_priority"]
+            m.returns[filled:], m.priority[filled:] = 0.0, 0.0
             m.pending, m.episode_start = [], True
         self.max_priority = float(data["max_priority"])
         return int(data["frames_trained"])

@@ -7,6 +7,7 @@ import torch
 from gymnasium.wrappers import FrameStackObservation
 
 from a3c.config import Config, ConfigError, parse_args
+from a3c.dqn import ReplayMemory
 from a3c.loss import nstep_returns
 from a3c.sil import EPS, EpisodeMemory, SelfImitation, keep_memory, memory_path, restore_memory, sil_loss
 from tests.test_dqn import Counter
@@ -169,6 +170,10 @@ def test_a_saved_memory_comes_back_whole_and_the_running_episode_does_not(tmp_pa
     path = tmp_path / "checkpoints" / "sil-rank1.npz"
     assert sil.save(path, frames=12_300) == path.stat().st_size
     assert [p.name for p in path.parent.iterdir()] == ["sil-rank1.npz"]  # no temporary file left
+    # memory 0 has wrapped and is written whole; memory 1 holds 3 + 1 + 4 + 1 + 2 slots and only those are
+    with np.load(path) as saved:
+        assert len(saved["m0_frames"]) == len(saved["m0_priority"]) == 31
+        assert len(saved["m1_frames"]) == len(saved["m1_returns"]) == sil.memories[1].memory.added == 11
     back = SelfImitation(cfg, (2, 2), 4, envs=2, seed=5)
     back.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=9) for _ in range(2)]
     assert back.load(path) == 12_300 and back.max_priority == 2.5
@@ -210,3 +215,22 @@ def test_a_memory_that_does_not_fit_is_refused_and_changes_nothing(tmp_path, cap
         restore_memory(fresh, tmp_path, rank=2)
         assert expected in capsys.readouterr().out
     assert not path.exists() and fresh.sampleable() == 0
+
+
+def test_a_memory_file_of_the_whole_ring_as_first_written_still_loads(tmp_path):
+    """Files kept before only the filled slots were written hold every array at its full capacity."""
+    cfg = Config(sil_coef=1.0, gamma=0.5)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+    drive(sil.memories[0], episodes=2, lengths=[3, 4], n_steps=2)
+    m = sil.memories[0]
+    arrays = {"frames_trained": np.array(900), "max_priority": np.array(1.0), "m0_added": np.array(m.memory.added)}
+    arrays |= {f"m0_{name}": getattr(m.memory, name) for name in ReplayMemory.ARRAYS}
+    arrays |= {"m0_stack": np.array(4), "m0_returns": m.returns, "m0_priority": m.priority}
+    path = tmp_path / "old.npz"
+    np.savez(path, **arrays)
+    back = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    back.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+    assert back.load(path) == 900
+    np.testing.assert_array_equal(back.memories[0].priority, m.priority)
+    np.testing.assert_array_equal(back.memories[0].memory.frames, m.memory.frames)

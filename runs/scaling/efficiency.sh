@@ -25,7 +25,8 @@ RUNS=(
   --run w16-kltarget0.003const-seed1=$S/w16-kltarget0.003-constant-seed1
   --run w2-kltarget0.001start700-seed2=$S/w2-kltarget0.001-start700-seed2
   --run w2-sil1-seed2=$S/w2-sil1-seed2 --run w2-sil1-seed3=$S/w2-sil1-seed3 --run w16-sil1-seed1=$S/w16-sil1-seed1
-  --run w2-sil1-entfloor0.2-seed2=$S/w2-sil1-entfloor0.2-seed2
+  --run w2-sil1-entfloor0.2-seed2=$S/w2-sil1-entfloor0.2-seed2 --run w2-sil0.3-seed3=$S/w2-sil0.3-seed3
+  --run w16-sil1-seed2=$S/w16-sil1-seed2
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \

@@ -124,12 +124,14 @@ class Config:
     returns; 0: off"""
     value_coef: float = 0.5
     """weight of the value loss in the loss"""
-    sil_coef: float = 0.0
+    sil_coef: float = -1.0
     """> 0: self-imitation (a3c/sil.py). Each worker keeps a memory of its own past steps and adds, with this
     weight, a loss that imitates the stored actions whose discounted return beat the critic's value, and pulls
     the value up to those returns: a policy that has stopped driving is pulled back to the driving it still
     remembers, where its own policy gradient has vanished (a stop before the budget keeps each worker's memory
-    in checkpoints/sil-rank<R>.npz for --resume; after a kill -9 a resume starts them empty); 0: off"""
+    in checkpoints/sil-rank<R>.npz for --resume; after a kill -9 a resume starts them empty); 0: off; -1 chooses
+    it from the worker count W: 1 from 4 workers on, off below (see auto_settings), and off with --policy beta
+    (the memory holds discrete actions) or --algo ddqn"""
     sil_batch: int = 32
     """--sil-coef: stored steps in each gradient's self-imitation loss"""
     sil_capacity: int = 50_000
@@ -373,8 +375,14 @@ class Config:
         return self
 
     def check_sil_options(self) -> None:
-        if self.sil_coef < 0:
-            raise ConfigError(f"--sil-coef must be >= 0 (0 is off), got {self.sil_coef}")
+        if self.sil_coef < 0 and self.sil_coef != AUTO:
+            raise ConfigError(
+                f"--sil-coef must be >= 0 (0 is off), or -1 to choose it from the worker count, got {self.sil_coef}"
+            )
+        if self.sil_coef > 0 and self.policy != "categorical":
+            raise ConfigError(
+                f"--sil-coef: self-imitation's memory holds discrete actions, not --policy {self.policy}'s"
+            )
         if not self.sil_coef:
             for name in ("sil_batch", "sil_capacity", "sil_value_coef", "sil_priority"):
                 if getattr(self, name) != DEFAULTS[name]:
@@ -396,7 +404,8 @@ class Config:
         """Refuse an option of the other algorithm (one set away from its default), and DDQN's own bounds."""
         others = DDQN_ONLY if self.algo == "a3c" else A3C_ONLY
         for name in others:
-            if getattr(self, name) != DEFAULTS[name]:
+            # a DDQN run's config from before self-imitation's weight was chosen from W says 0, the default then
+            if getattr(self, name) != DEFAULTS[name] and not (name == "sil_coef" and self.sil_coef == 0):
                 raise ConfigError(
                     f"{flag(name)} is an option of --algo {'ddqn' if self.algo == 'a3c' else 'a3c'}, not of --algo {self.algo}"
                 )
@@ -676,16 +685,29 @@ BASE_LR = 1e-3
 BASE_LR_DDQN = 1e-4
 
 
+# Self-imitation for W workers. At 16, with 15 gradients of lag, --sil-coef 1 was the one recipe measured to
+# reach a moving average of 800 (the plain one stalled under 500); at 2 it removed the falls but reached 800
+# 0.7-1.3 M frames later than the plain recipe with the guard, at 1 or at 0.3 (runs/EXPERIMENTS.md, "--sil-coef").
+# So it is on where the lag is, from SIL_FROM_WORKERS, at the weight measured at 16.
+SIL_COEF = 1.0
+SIL_FROM_WORKERS = 4
+AUTO = -1.0  # the value of an option whose default is "chosen from the worker count" where 0 is a real choice
+
+
 def auto_settings(cfg: Config, workers: int) -> dict:
-    """The values chosen from the worker count for the options left at 0 ("choose for me"): {field: value}."""
+    """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1): {field: value}."""
     chosen = {}
+    lag = max(1.0, (workers - 1) ** 0.5)
     if cfg.lr == 0:
-        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / max(1.0, (workers - 1) ** 0.5)
+        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / lag
+    if cfg.sil_coef == AUTO and cfg.algo == "a3c":
+        on = workers >= SIL_FROM_WORKERS and cfg.policy == "categorical"
+        chosen["sil_coef"] = SIL_COEF if on else 0.0
     return chosen
 
 
 def describe_auto(chosen: dict, workers: int) -> str:
-    settings = ", ".join(f"{flag(k)} {v:.3g}" for k, v in chosen.items())
+    settings = ", ".join(f"{flag(k)} {v:,}" if isinstance(v, int) else f"{flag(k)} {v:.3g}" for k, v in chosen.items())
     return f"chosen for {workers} workers: {settings} (give the option to set it yourself)"
 
 

@@ -37,18 +37,48 @@ def sizing_option(cfg) -> str | None:
     return None
 
 
-def worker_bytes(cfg, frame_shape: tuple[int, ...]) -> int:
-    """What one worker's memory will hold once full (frame_shape: one frame of an observation's stack)."""
+def slot_bytes(cfg, frame_shape: tuple[int, ...]) -> int:
+    """What one stored step of a worker's memory costs (frame_shape: one frame of an observation's stack)."""
     from a3c.dqn import ReplayMemory
     from a3c.sil import EpisodeMemory
 
+    return (ReplayMemory if cfg.algo == "ddqn" else EpisodeMemory).slot_bytes(frame_shape)
+
+
+def worker_bytes(cfg, frame_shape: tuple[int, ...]) -> int:
+    """What one worker's memory will hold once full."""
     option = sizing_option(cfg)
     if option == "replay_capacity":
-        return cfg.replay_capacity * ReplayMemory.slot_bytes(frame_shape)
+        return cfg.replay_capacity * slot_bytes(cfg, frame_shape)
     if option == "sil_capacity":
         per_env = cfg.sil_capacity // cfg.envs_per_worker  # as a3c.sil.SelfImitation splits it
-        return cfg.envs_per_worker * per_env * EpisodeMemory.slot_bytes(frame_shape)
+        return cfg.envs_per_worker * per_env * slot_bytes(cfg, frame_shape)
     return 0
+
+
+def layout(hosts: list[tuple[str, int | None]]):
+    """{host: (ranks there, workers there, the least memory its ranks found available)} for the hosts that
+    report it."""
+    on_host: dict[str, list[tuple[int, int | None]]] = defaultdict(list)
+    for rank, (host, available) in enumerate(hosts):
+        on_host[host].append((rank, available))
+    out = {}
+    for host, ranks in on_host.items():
+        known = [available for _, available in ranks if available is not None]
+        if known:
+            out[host] = (len(ranks), sum(rank != 0 for rank, _ in ranks), min(known))
+    return out
+
+
+def fitting_capacity(cfg, frame_shape: tuple[int, ...], hosts, step: int = 1000) -> int | None:
+    """The most steps a worker's memory can hold with every host's memories and ranks fitting in what it has,
+    a multiple of `step`; None where no host reports its memory."""
+    room = [
+        (available - ranks * RANK_BYTES) // (workers * slot_bytes(cfg, frame_shape))
+        for ranks, workers, available in layout(hosts).values()
+        if workers
+    ]
+    return None if not room else max(0, min(room)) // step * step
 
 
 def gb(n: int) -> str:
@@ -61,19 +91,12 @@ def check(cfg, frame_shape: tuple[int, ...], hosts: list[tuple[str, int | None]]
     per_worker = worker_bytes(cfg, frame_shape)
     if not per_worker:
         return
-    on_host: dict[str, list[tuple[int, int | None]]] = defaultdict(list)
-    for rank, (host, available) in enumerate(hosts):
-        on_host[host].append((rank, available))
     option = sizing_option(cfg)
-    for host, ranks in on_host.items():
-        known = [available for _, available in ranks if available is not None]
-        if not known:
-            continue
-        workers = sum(rank != 0 for rank, _ in ranks)
-        memories, own = workers * per_worker, len(ranks) * RANK_BYTES
-        if memories + own > min(known):
+    for host, (ranks, workers, available) in layout(hosts).items():
+        memories, own = workers * per_worker, ranks * RANK_BYTES
+        if memories + own > available:
             raise ConfigError(
                 f"{flag(option)} {getattr(cfg, option):,}: the {workers} workers on {host} would fill {gb(memories)} "
-                f"of memories ({gb(per_worker)} each) beside about {gb(own)} for its {len(ranks)} ranks, and it has "
-                f"{gb(min(known))} available; give a smaller {flag(option)} or fewer workers there"
+                f"of memories ({gb(per_worker)} each) beside about {gb(own)} for its {ranks} ranks, and it has "
+                f"{gb(available)} available; give a smaller {flag(option)} or fewer workers there"
             )

@@ -64,14 +64,31 @@ def configure_rank() -> None:
     torch.set_flush_denormal(True)
 
 
-def check_memories(cfg, hosts) -> None:
-    """ConfigError if a host cannot hold its workers' replay or self-imitation memories (a3c/hostmem.py)."""
+def check_memories(cfg, hosts, chosen: dict | None = None, given=()):
+    """The config, with a memory capacity the user did not give (not in `given`) cut to what every host can
+    hold, and recorded in `chosen` (a new run's choices; None on a resume, which keeps its capacity);
+    ConfigError if a host cannot hold its workers' replay or self-imitation memories even so, or at a capacity
+    the user gave (a3c/hostmem.py)."""
     from a3c import hostmem
 
-    if hosts and hostmem.sizing_option(cfg):
-        import envs
+    option = hostmem.sizing_option(cfg)
+    if not hosts or not option:
+        return cfg
+    import envs
 
-        hostmem.check(cfg, envs.spaces(cfg)[0][1:], hosts)
+    frame = envs.spaces(cfg)[0][1:]
+    fits = hostmem.fitting_capacity(cfg, frame, hosts)
+    if chosen is not None and option not in given and fits is not None and fits < getattr(cfg, option):
+        cut = dataclasses.replace(cfg, **{option: fits})
+        try:
+            cut.validate()  # a memory too small to hold an episode is refused as the option would be
+        except ConfigError:
+            pass
+        else:
+            chosen[option] = fits
+            return cut
+    hostmem.check(cfg, frame, hosts)
+    return cfg
 
 
 def prepare(argv: list[str], world_size: int, hosts=None):
@@ -80,8 +97,8 @@ def prepare(argv: list[str], world_size: int, hosts=None):
     cfg = config.parse_args(argv)
     if not cfg.resume:
         chosen = config.auto_settings(cfg, world_size - 1)
-        cfg = dataclasses.replace(cfg, **chosen)
-        check_memories(cfg, hosts)
+        cfg = dataclasses.replace(cfg, **chosen).validate()  # what was chosen may turn another option's meaning off
+        cfg = check_memories(cfg, hosts, chosen, config.given_options(argv))
         init = {}
         if cfg.init_from:
             from pathlib import Path
@@ -99,7 +116,7 @@ def prepare(argv: list[str], world_size: int, hosts=None):
     from pathlib import Path
 
     cfg, changes = config.resumed_config(Path(cfg.resume), config.given_options(argv))
-    check_memories(cfg, hosts)
+    check_memories(cfg, hosts)  # a resumed run keeps its capacity: its memory files were written for it
     state = checked_checkpoint(
         Path(cfg.resume) / "checkpoints" / "last.pt", cfg, "--resume", "the run's config.json says"
     )

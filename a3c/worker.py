@@ -114,6 +114,10 @@ class Rollout:
     has_gradient = True  # every rollout sends one (a3c/dqn_worker.py's QWorker waits for its memory to fill)
 
     def __init__(self, cfg: Config, rank: int, start_frame: int = 0):
+        if cfg.sil_coef < 0:  # -1 would subtract the imitation loss
+            raise ValueError(
+                "--sil-coef -1 means 'choose it from the worker count': resolve it with config.auto_settings"
+            )
         self.cfg = cfg
         self.key = (cfg.seed, rank, start_frame)
         self.seed = worker_seed(*self.key)

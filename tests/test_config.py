@@ -146,13 +146,23 @@ def test_launcher_refuses_a_bad_restart_count():
     assert result.returncode == 2 and "--max-restarts must be a whole number" in result.stderr
 
 
-@pytest.mark.parametrize("workers, lr", [(1, 1e-3), (2, 1e-3), (5, 5e-4), (10, 1e-3 / 3), (17, 2.5e-4)])
-def test_the_learning_rate_left_at_0_follows_the_worker_count(workers, lr):
-    # 1e-3 / sqrt(W - 1), never above 1e-3: by hand, sqrt(4) = 2, sqrt(9) = 3, sqrt(16) = 4
+@pytest.mark.parametrize(
+    "workers, lr, sil",
+    [(1, 1e-3, 0.0), (2, 1e-3, 0.0), (3, 1e-3 / 2**0.5, 0.0), (4, 1e-3 / 3**0.5, 1.0), (5, 5e-4, 1.0),
+     (10, 1e-3 / 3, 1.0), (17, 2.5e-4, 1.0), (65, 1.25e-4, 1.0)],
+)  # fmt: skip
+def test_the_options_left_to_the_worker_count_follow_it(workers, lr, sil):
+    # lr 1e-3 / sqrt(W - 1), never above 1e-3: by hand, sqrt(4) = 2, sqrt(9) = 3, sqrt(16) = 4, sqrt(64) = 8;
+    # self-imitation at weight 1 from 4 workers on, off below
     from a3c.config import auto_settings
 
-    assert auto_settings(Config(), workers) == {"lr": pytest.approx(lr)}
-    assert auto_settings(Config(lr=7e-4), workers) == {}  # an explicit value is never replaced
+    assert auto_settings(Config(), workers) == {"lr": pytest.approx(lr), "sil_coef": sil}
+    assert auto_settings(Config(lr=7e-4, sil_coef=0.0), workers) == {}  # an explicit value is never replaced
+    assert auto_settings(Config(sil_coef=0.5), workers) == {"lr": pytest.approx(lr)}
+    # a Beta policy's continuous actions do not fit the memory; Double DQN has no self-imitation, and its
+    # workers never read the option
+    assert auto_settings(Config(policy="beta"), workers) == {"lr": pytest.approx(lr), "sil_coef": 0.0}
+    assert auto_settings(Config(algo="ddqn"), workers) == {"lr": pytest.approx(lr / 10)}
 
 
 def test_a_run_records_what_was_chosen_for_its_worker_count(tmp_path):
@@ -161,10 +171,23 @@ def test_a_run_records_what_was_chosen_for_its_worker_count(tmp_path):
     cfg, _, _ = prepare(["--run-dir", str(tmp_path / "auto")], world_size=18)  # 17 workers
     data = json.loads((tmp_path / "auto" / "config.json").read_text())
     assert cfg.lr == pytest.approx(2.5e-4) and data["config"]["lr"] == cfg.lr
-    assert data["auto"] == {"lr": cfg.lr}
-    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "given"), "--lr", "1e-3"], world_size=17)
+    assert cfg.sil_coef == 1.0 and data["config"]["sil_coef"] == 1.0
+    assert data["auto"] == {"lr": cfg.lr, "sil_coef": 1.0}
+    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "given"), "--lr", "1e-3", "--sil-coef", "0"], world_size=17)
     data = json.loads((tmp_path / "given" / "config.json").read_text())
-    assert cfg.lr == 1e-3 and data["auto"] == {}
+    assert cfg.lr == 1e-3 and cfg.sil_coef == 0.0 and data["auto"] == {}
+    # an option that shapes self-imitation, where the worker count turns it off, is refused before any folder
+    with pytest.raises(ConfigError, match="--sil-batch shapes self-imitation, which is off"):
+        prepare(["--run-dir", str(tmp_path / "two"), "--sil-batch", "16"], world_size=3)
+    assert not (tmp_path / "two").exists()
+
+
+def test_a_double_dqn_run_saved_before_self_imitation_was_chosen_still_resumes(tmp_path):
+    """Its config.json says --sil-coef 0, the default then; that is no A3C option given to DDQN."""
+    saved = Config(algo="ddqn", lr=1e-4).to_dict() | {"sil_coef": 0.0}
+    assert Config.from_dict(saved).validate().sil_coef == 0.0
+    with pytest.raises(ConfigError, match="--sil-coef is an option of --algo a3c"):
+        Config.from_dict(saved | {"sil_coef": 0.3}).validate()
 
 
 def test_update_clip_is_refused_with_adam():

@@ -1,11 +1,13 @@
 """A run whose workers' memories would not fit on their host is refused at its start, in one line naming the
-option, instead of running out of memory minutes in."""
+option, instead of running out of memory minutes in; a capacity left at its default is cut to fit."""
+
+import json
 
 import pytest
 
 from a3c.config import Config, ConfigError
 from a3c.dqn import ReplayMemory
-from a3c.hostmem import RANK_BYTES, available_bytes, check, worker_bytes
+from a3c.hostmem import RANK_BYTES, available_bytes, check, fitting_capacity, worker_bytes
 from a3c.sil import EpisodeMemory
 
 FRAME = (96, 96)
@@ -24,7 +26,7 @@ def test_a_slot_costs_its_frame_and_its_fields():
 
 
 def test_what_a_worker_will_hold():
-    assert worker_bytes(Config(), FRAME) == 0  # A3C keeps no memory
+    assert worker_bytes(Config(sil_coef=0.0), FRAME) == 0  # A3C without self-imitation keeps no memory
     assert worker_bytes(Config(sil_coef=1.0), FRAME) == 50_000 * 9243
     # split among its envs as the worker splits it: 50,000 // 3 = 16,666 steps each
     assert worker_bytes(Config(sil_coef=1.0, envs_per_worker=3), FRAME) == 3 * 16_666 * 9243
@@ -65,7 +67,7 @@ def test_each_host_is_judged_by_its_own_ranks():
 
 
 def test_no_memory_or_no_reading_is_never_refused():
-    check(Config(), FRAME, one_host(64, 0))  # A3C without self-imitation keeps nothing
+    check(Config(sil_coef=0.0), FRAME, one_host(64, 0))  # A3C without self-imitation keeps nothing
     check(Config(sil_coef=1.0), FRAME, one_host(64, None))  # a host that does not report is not judged
 
 
@@ -91,3 +93,29 @@ def test_a_run_too_big_for_its_host_stops_before_anything_is_written(mpirun, tmp
     assert "Traceback" not in result.stdout + result.stderr
     assert not run_dir.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_capacity_left_at_its_default_is_cut_to_what_the_host_holds(tmp_path):
+    """32 workers on a host with 18 GiB available: (18 GiB - 33 ranks * 400 MiB) / (32 * 9,243 bytes) = 18,548
+    steps each, 18,000 in thousands; one given by the user is refused instead."""
+    from a3c.train import prepare
+
+    hosts = one_host(32, 18 * 2**30)
+    assert (18 * 2**30 - 33 * RANK_BYTES) // (32 * 9243) == 18_548
+    assert fitting_capacity(Config(sil_coef=1.0), FRAME, hosts) == 18_000
+    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "cut")], world_size=33, hosts=hosts)
+    assert cfg.sil_coef == 1.0 and cfg.sil_capacity == 18_000
+    saved = json.loads((tmp_path / "cut" / "config.json").read_text())
+    assert saved["auto"]["sil_capacity"] == 18_000 and saved["config"]["sil_capacity"] == 18_000
+    with pytest.raises(ConfigError, match="^--sil-capacity 50,000: the 32 workers on a would fill"):
+        prepare(["--run-dir", str(tmp_path / "given"), "--sil-capacity", "50000"], world_size=33, hosts=hosts)
+    # 13 GiB leaves (13 GiB - 33 * 400 MiB) / (32 * 9,243) = 397 steps, too few for a whole episode in each
+    # memory: refused, naming the option
+    assert fitting_capacity(Config(sil_coef=1.0), FRAME, one_host(32, 13 * 2**30)) == 0
+    with pytest.raises(ConfigError, match="^--sil-capacity 50,000: the 32 workers on a"):
+        prepare(["--run-dir", str(tmp_path / "small")], world_size=33, hosts=one_host(32, 13 * 2**30))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut"]
+    # enough room: the default stands, and nothing is said of it
+    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "room")], world_size=5, hosts=one_host(4, 18 * 2**30))
+    assert cfg.sil_capacity == 50_000
+    assert "sil_capacity" not in json.loads((tmp_path / "room" / "config.json").read_text())["auto"]

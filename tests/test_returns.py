@@ -70,6 +70,7 @@ def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0
         return one
 
     monkeypatch.setattr(envs, "make_env_from_config", make)
+    options.setdefault("sil_coef", 0.0)  # the plain A3C worker, unless a test asks for self-imitation
     cfg = Config(n_steps=n_steps, action_repeat=repeat, gamma=0.5, reward_scale=0.5, value_coef=1.0, **options)
     rollout = Rollout(cfg, rank=1)
     # A critic that says V(s) = value everywhere makes the bootstrap visible in the value loss.

@@ -133,12 +133,13 @@ def test_the_imitation_gradient_does_not_vanish_with_the_actions_probability():
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--sil-batch", "16"], "--sil-batch shapes self-imitation, which is off: give --sil-coef too"),
-        (["--sil-coef", "-1"], "--sil-coef must be >= 0"),
+        (["--sil-coef", "0", "--sil-batch", "16"], "--sil-batch shapes self-imitation, which is off: give --sil-coef"),
+        (["--sil-coef", "-0.5"], "--sil-coef must be >= 0 \\(0 is off\\), or -1 to choose it from the worker count"),
         (["--sil-coef", "1", "--sil-batch", "0"], "--sil-batch must be >= 1"),
         (["--sil-coef", "1", "--sil-capacity", "3000", "--envs-per-worker", "4"], "--sil-capacity must give"),
         (["--sil-coef", "1", "--sil-priority", "-0.5"], "--sil-priority must be >= 0"),
         (["--algo", "ddqn", "--sil-coef", "1"], "--sil-coef is an option of --algo a3c"),
+        (["--policy", "beta", "--sil-coef", "1"], "--sil-coef: self-imitation's memory holds discrete actions"),
     ],
 )
 def test_bad_self_imitation_options_are_refused_in_one_line(argv, message):

@@ -118,7 +118,7 @@ def parts(action_repeat: int, seconds: float) -> dict:
     physics = 1 / frames_per_second(undrawn, 1, max(200, int(1000 * seconds)), fast=True)
     draw = 1 / frames_per_second(FastCarRacing(action_repeat=1), 1, max(20, int(75 * seconds)), fast=True) - physics
 
-    cfg = Config(action_repeat=action_repeat)
+    cfg = Config(action_repeat=action_repeat, sil_coef=0.0)
     worker = Rollout(cfg, rank=1)
     obs = torch.from_numpy(np.ascontiguousarray(worker.obs[0][None]))
     calls, start = 0, time.process_time()

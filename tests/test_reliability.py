@@ -180,9 +180,11 @@ def test_self_imitation_memories_survive_an_orderly_stop_and_are_used_once(tmp_p
     assert second.wait() == 0, second.output[-3000:]
     for rank in (1, 2):
         assert f"rank {rank}: self-imitation memory restored from the stop at frame" in second.output
-    # ... so only the restored memories can give the frames before then a self-imitation term
+    # ... so only the restored memories can give the frames before then a self-imitation term. One log point's
+    # term can still be 0 (seen once on a loaded machine): a batch in which the critic values every drawn step
+    # above its return imitates nothing. Without the memories, every point before then would be 0.
     resumed = [v for f, v in scalars(run_dir, "losses/sil_loss") if step < f < step + 1800]
-    assert resumed and all(v > 0 for v in resumed), resumed
+    assert len(resumed) >= 2 and sum(v > 0 for v in resumed) >= len(resumed) - 1, resumed
     assert not list((run_dir / "checkpoints").glob("*sil-rank*"))
 
 

@@ -248,3 +248,12 @@ def test_the_async_only_options_are_refused_with_the_other_modes(mode, option):
     )
     assert result.returncode == 2
     assert result.stderr.strip() == f"a3c.train: error: {option[0]} applies to --mode async only, not --mode {mode}"
+
+
+def test_the_scaling_benchmarks_lone_workers_imitate_as_the_trainer_would():
+    """a3c.bench.scaling compares N workers alone with the trainer at N: both must run the same loss."""
+    from a3c.bench.scaling import sil_weight
+
+    assert sil_weight(2, []) == 0.0 and sil_weight(4, []) == 1.0 and sil_weight(15, []) == 1.0
+    assert sil_weight(15, ["--sil-coef", "0"]) == 0.0 and sil_weight(2, ["--sil-coef", "0.5"]) == 0.5
+    assert sil_weight(15, ["--policy", "beta"]) == 0.0

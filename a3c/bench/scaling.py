@@ -45,16 +45,25 @@ def saturation_point(ms_per_gradient: float, worker_gradients_per_s: float) -> t
     return capacity, capacity / worker_gradients_per_s
 
 
-def _alone(seconds: float) -> dict:
+def _alone(seconds: float, sil_coef: float) -> dict:
     from a3c.bench.worker import measure
 
-    return measure(4, seconds)
+    return measure(4, seconds, sil_coef=sil_coef)
 
 
-def alone(n: int, seconds: float) -> dict:
+def sil_weight(n: int, options: list[str]) -> float:
+    """The self-imitation weight the trainer runs with for n workers and these options: the alone loops do the
+    same work (self-imitation costs a worker about a fifth of its frames/s)."""
+    from a3c import config
+
+    cfg = config.parse_args(options)
+    return config.auto_settings(cfg, n).get("sil_coef", cfg.sil_coef)
+
+
+def alone(n: int, seconds: float, sil_coef: float = 0.0) -> dict:
     """n worker loops at once, no MPI: summed frames/s and gradients/s."""
     with multiprocessing.get_context("spawn").Pool(n) as pool:
-        rows = pool.map(_alone, [seconds] * n)
+        rows = pool.starmap(_alone, [(seconds, sil_coef)] * n)
     return {
         "fps": sum(r["frames_per_s"] for r in rows),
         "gradients_per_s": sum(r["gradients_per_s"] for r in rows),
@@ -106,7 +115,7 @@ def main(argv=None) -> int:
     print(f"{cores} cores; {args.seconds:g} s per alone run; trainer options: {args.trainer_options}", flush=True)
     print(header, flush=True)
     for n in args.workers:
-        solo = alone(n, args.seconds)
+        solo = alone(n, args.seconds, sil_weight(n, args.trainer_options))
         frames = int(solo["fps"] * args.seconds)
         s = trainer(n, frames, args.out / f"workers-{n}", args.trainer_options)
         row = {

@@ -21,13 +21,15 @@ raised to the power, so a draw costs no pass of pow over the memory.
 
 The memories are what a worker has learned from that the network has not absorbed yet, so a run stopped in
 order before its budget (Ctrl-C, a scheduler's signal, a failed worker) keeps each rank's in
-checkpoints/sil-rank<R>.npz, and --resume reads it back. A memory file is used once: a later resume from a
-kill -9 finds none and starts empty, rather than reading memories older than last.pt.
+checkpoints/sil-rank<R>.npz when the disk has room for every worker's beside DISK_RESERVE, and --resume
+reads it back. A memory file is used once: a later resume from a kill -9 finds none and starts empty, rather
+than reading memories older than last.pt.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 from typing import ClassVar
 
@@ -39,6 +41,9 @@ from a3c.loss import nstep_returns
 from a3c.model import policy_distribution
 
 EPS = 1e-3  # keeps every sampleable step drawable once its (R - V)+ is 0
+# what the memory files leave free on their disk: rank 0's summary and events are written after them, and a
+# full disk would cost the host's other writers too
+DISK_RESERVE = 2**30
 
 
 def memory_path(run_dir, rank: int) -> Path:
@@ -127,10 +132,9 @@ class SelfImitation:
         self.reprioritize(*drawn, (returns - values.detach()).clamp(min=0.0).numpy())
         return loss, share
 
-    def save(self, path: Path, frames: int) -> int:
-        """Write every memory's filled slots to path, uncompressed (frames of road compress, but a stop should
-        not wait on zlib), through a temporary file so that a write cut short leaves no file; returns its
-        bytes. A ring that has not wrapped yet holds its steps in its first slots, and only those are written."""
+    def _arrays(self, frames: int) -> dict:
+        """What save() writes: each ring's filled slots (a ring that has not wrapped holds its steps in its
+        first slots) and what load() needs to put them back."""
         arrays = {"frames_trained": np.array(frames), "max_priority": np.array(self.max_priority)}
         for j, m in enumerate(self.memories):
             filled = len(m.memory)
@@ -140,6 +144,17 @@ class SelfImitation:
             arrays[f"m{j}_capacity"] = np.array(m.memory.capacity)
             arrays[f"m{j}_stack"] = np.array(m.memory.stack)
             arrays[f"m{j}_returns"], arrays[f"m{j}_priority"] = m.returns[:filled], m.priority[:filled]
+        return arrays
+
+    def file_bytes(self) -> int:
+        """The bytes save() would write now, less the npz format's headers (a few hundred an array)."""
+        return sum(a.nbytes for a in self._arrays(0).values())
+
+    def save(self, path: Path, frames: int) -> int:
+        """Write every memory's filled slots to path, uncompressed (frames of road compress, but a stop should
+        not wait on zlib), through a temporary file so that a write cut short leaves no file; returns its
+        bytes."""
+        arrays = self._arrays(frames)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp")  # the name rank 0 clears at start if a writer died
         try:
@@ -227,9 +242,31 @@ class SelfImitation:
         self.max_priority = max(self.max_priority, float(weights.max(initial=0.0)))
 
 
-def keep_memory(sil: SelfImitation, run_dir, rank: int, frames: int) -> None:
-    """At an orderly stop before the budget: the memory goes to disk for --resume."""
+def disk_budget(directory: Path) -> int:
+    """The bytes the memory files of one stop may share: the disk's free space plus what the memory files and
+    their temporary files in directory already hold (this stop's, which the check must not count twice, and
+    older ones, which a new file replaces). It stays the same while the ranks write, so every rank of a stop
+    sees the same budget whichever order they check in."""
+    held = sum(f.stat().st_size for pattern in ("sil-rank*.npz", ".sil-rank*.tmp") for f in directory.glob(pattern))
+    return shutil.disk_usage(directory).free + held
+
+
+def keep_memory(sil: SelfImitation, run_dir, rank: int, frames: int, writers: int = 1) -> None:
+    """At an orderly stop before the budget: the memory goes to disk for --resume, if the `writers` ranks
+    writing theirs at this stop leave DISK_RESERVE free. All of them are counted at this rank's size, since a
+    rank cannot see how full the others are; on a shared file system they share one disk."""
     path = memory_path(run_dir, rank)
+    need = sil.file_bytes()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    budget = disk_budget(path.parent)
+    if budget - writers * need < DISK_RESERVE:
+        print(
+            f"rank {rank}: self-imitation memory not kept: {writers} ranks would write {writers * need / 2**30:,.1f} "
+            f"GiB to {path.parent}, which has {budget / 2**30:,.1f} GiB for them and must keep "
+            f"{DISK_RESERVE / 2**30:,.0f} GiB free; a resume starts it empty",
+            flush=True,
+        )
+        return
     try:
         size = sil.save(path, frames)
     except OSError as e:

@@ -388,7 +388,7 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
             return stop.exit_code()
     stopped_at_frame = int(worker.params_msg.ints[comm.P_FRAMES])
     if sil is not None and stopped_at_frame < cfg.total_frames:
-        keep_memory(sil, cfg.run_dir, world.rank, stopped_at_frame)
+        keep_memory(sil, cfg.run_dir, world.rank, stopped_at_frame, writers=world.Get_size() - 1)
     for env in worker.envs:
         env.close()
     return 0

@@ -1,6 +1,8 @@
 """--sil-coef: the self-imitation memory's stacks, returns and priorities, and the loss, against hand
 computations; the stacks are checked against gymnasium's own FrameStackObservation."""
 
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,7 @@ from gymnasium.wrappers import FrameStackObservation
 from a3c.config import Config, ConfigError, parse_args
 from a3c.dqn import ReplayMemory
 from a3c.loss import nstep_returns
-from a3c.sil import EPS, EpisodeMemory, SelfImitation, keep_memory, memory_path, restore_memory, sil_loss
+from a3c.sil import DISK_RESERVE, EPS, EpisodeMemory, SelfImitation, keep_memory, memory_path, restore_memory, sil_loss
 from tests.test_dqn import Counter
 
 
@@ -235,3 +237,36 @@ def test_a_memory_file_of_the_whole_ring_as_first_written_still_loads(tmp_path):
     assert back.load(path) == 900
     np.testing.assert_array_equal(back.memories[0].priority, m.priority)
     np.testing.assert_array_equal(back.memories[0].memory.frames, m.memory.frames)
+
+
+def test_a_stop_keeps_no_memory_that_would_leave_the_disk_under_its_reserve(tmp_path, capsys, monkeypatch):
+    cfg = Config(sil_coef=1.0)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+    drive(sil.memories[0], episodes=3, lengths=[4], n_steps=2)
+    # three episodes of 4 steps and a last observation: 15 slots of a 2*2 uint8 frame, an int64 action, a float32
+    # reward, three bools, a float32 return and a float64 priority; and five 8-byte scalars (the frame count,
+    # the largest priority, and the ring's writes, capacity and stack)
+    slot = 4 + 8 + 4 + 3 * 1 + 4 + 8
+    assert sil.file_bytes() == 15 * slot + 5 * 8
+    sil.save(tmp_path / "probe.npz", frames=0)
+    # beside them, npz's headers: a zip entry and an npy header for each of the 13 arrays
+    assert 0 < (tmp_path / "probe.npz").stat().st_size - sil.file_bytes() < 13 * 400
+    need = sil.file_bytes()
+    ckpts = tmp_path / "checkpoints"
+    ckpts.mkdir()
+    # another rank of this stop has written its file already: the disk's free space is that much smaller, and
+    # the budget is not
+    (ckpts / "sil-rank1.npz").write_bytes(b"x" * need)
+    free = DISK_RESERVE + 3 * need - need
+    monkeypatch.setattr("a3c.sil.shutil.disk_usage", lambda _: shutil._ntuple_diskusage(10**12, 10**12 - free, free))
+    keep_memory(sil, tmp_path, rank=2, frames=500, writers=3)
+    assert "self-imitation memory kept for --resume" in capsys.readouterr().out
+    memory_path(tmp_path, 2).unlink()
+    # the same free space with no other file of the stop on the disk: three files no longer fit beside the reserve
+    memory_path(tmp_path, 1).unlink()
+    keep_memory(sil, tmp_path, rank=2, frames=500, writers=3)
+    out = capsys.readouterr().out
+    assert out.startswith("rank 2: self-imitation memory not kept: 3 ranks would write") and out.count("\n") == 1
+    assert "must keep 1 GiB free; a resume starts it empty" in out
+    assert not memory_path(tmp_path, 2).exists()

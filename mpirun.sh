@@ -129,7 +129,7 @@ main() {
     if [ "$module" = a3c.pretrain ]; then
         run_dir="$("$py" -m a3c.pretrain --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
     else
-        run_dir="$("$py" -m a3c.config --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
+        run_dir="$("$py" -m a3c.rundir --print-run-dir "${args[@]+"${args[@]}"}")" || exit $?
     fi
     mpi_env
     if [ "$transport" = tcp ]; then tcp_env "$hostfile"; fi

@@ -1,7 +1,8 @@
 """The one training configuration: CLI flags, config.json and tensorboard hparams all come from `Config`.
 
-This module imports only the standard library, so `python -m a3c.config ARGS` can check a command line in a
-few milliseconds before mpirun starts any rank.
+Beside it: its rules (a3c.checks), the values chosen from the worker count (a3c.auto) and the run folder's
+records (a3c.rundir). All four import only the standard library, so `python -m a3c.rundir ARGS` can check a
+command line in a few milliseconds before mpirun starts any rank.
 """
 
 from __future__ import annotations
@@ -12,10 +13,7 @@ import dataclasses
 import hashlib
 import inspect
 import itertools
-import json
 import re
-import sys
-import tempfile
 import time
 import typing
 from dataclasses import dataclass
@@ -278,153 +276,11 @@ class Config:
     """seconds a rank sleeps between polls while it waits for a message, so waiting costs no core"""
 
     def validate(self) -> Config:
-        """Raise ConfigError naming the first option whose value makes no sense."""
-        positive_int = (
-            "total_frames",
-            "n_steps",
-            "envs_per_worker",
-            "action_repeat",
-            "frame_stack",
-            "return_window",
-            "hidden_size",
-            "replay_capacity",
-            "batch_size",
-            "train_every",
-            "target_interval",
-            "td_steps",
-            "epsilon_frames",
-            "expert_frames",
-        )
-        for name in positive_int:
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{flag(name)} must be at least 1, got {getattr(self, name)}")
-        if not 0 <= self.lr < float("inf"):
-            raise ConfigError(
-                f"--lr must be a positive finite number (or 0 to choose it from the worker count), got {self.lr}"
-            )
-        positive = (
-            "max_grad_norm", "reward_scale", "checkpoint_interval", "log_interval", "optim_eps", "anchor_horizon",
-            "conv_lr_scale",
-        )  # fmt: skip
-        for name in positive:
-            value = getattr(self, name)
-            if not value > 0 or value == float("inf"):
-                raise ConfigError(f"{flag(name)} must be a positive finite number, got {value}")
-        for name in (
-            "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
-            "delay_compensation", "anchor_coef", "anchor_slack", "value_huber", "advantage_clip", "kl_limit",
-            "kl_target",
-        ):  # fmt: skip
-            if not 0 <= getattr(self, name) < float("inf"):
-                raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(self, name)}")
-        if self.freeze != "none" and not self.init_from:
-            raise ConfigError(f"--freeze {self.freeze} keeps --init-from's weights; give --init-from CHECKPOINT")
-        if not 0 <= self.pixel_center <= 1:
-            raise ConfigError(f"--pixel-center must be in [0, 1], got {self.pixel_center}")
-        if not 0 <= self.critic_torso_scale <= 1:
-            raise ConfigError(f"--critic-torso-scale must be in [0, 1], got {self.critic_torso_scale}")
-        if self.critic_torso_scale != 1 and self.torso == "separate":
-            raise ConfigError(
-                "--critic-torso-scale scales the value gradient into the shared torso: it needs --torso shared"
-            )
-        if self.freeze != "none" and self.conv_lr_scale != 1:
-            raise ConfigError("--conv-lr-scale scales a step --freeze conv never takes: give one of them")
-        if self.freeze != "none" and self.torso == "separate":
-            raise ConfigError("--freeze conv needs --torso shared (the separate critic torso is not frozen)")
-        if self.envs_per_worker > MAX_ENVS_PER_WORKER:
-            raise ConfigError(f"--envs-per-worker must be at most {MAX_ENVS_PER_WORKER}, got {self.envs_per_worker}")
-        if not 0 <= self.kl_target_start < LAP_RETURN:
-            raise ConfigError(f"--kl-target-start must be in [0, {LAP_RETURN:g}), got {self.kl_target_start}")
-        if self.kl_target_start and not self.kl_target:
-            raise ConfigError("--kl-target-start sets when --kl-target acts, which is off: give --kl-target too")
-        if not 0 <= self.lr_return_start < LAP_RETURN:
-            raise ConfigError(f"--lr-return-start must be in [0, {LAP_RETURN:g}), got {self.lr_return_start}")
-        if not 0 < self.lr_return_floor <= 1:
-            raise ConfigError(f"--lr-return-floor must be in (0, 1], got {self.lr_return_floor}")
-        if not 0 < self.gamma <= 1:
-            raise ConfigError(f"--gamma must be in (0, 1], got {self.gamma}")
-        if not 0 <= self.rmsprop_alpha < 1:
-            raise ConfigError(f"--rmsprop-alpha must be in [0, 1), got {self.rmsprop_alpha}")
-        if self.entropy_target and self.entropy_coef == 0:
-            raise ConfigError("--entropy-target adapts --entropy-coef from where it starts; it cannot start at 0")
-        if not self.anchor_coef:
-            for name in ("anchor_slack", "anchor_horizon"):
-                if getattr(self, name) != DEFAULTS[name]:
-                    raise ConfigError(f"{flag(name)} shapes the anchor's pull, which is off: give --anchor-coef too")
-        if self.update_clip and self.optimizer != "rmsprop":
-            raise ConfigError(f"--update-clip bounds RMSProp's step; it does nothing with --optimizer {self.optimizer}")
-        for name in ("kl_limit", "kl_target"):
-            if getattr(self, name) and self.optimizer != "rmsprop":
-                raise ConfigError(f"{flag(name)} predicts RMSProp's step; it cannot with --optimizer {self.optimizer}")
-        if self.seed < 0:
-            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
-        if self.max_lag < 0:
-            raise ConfigError(f"--max-lag must be >= 0 (0 keeps every gradient), got {self.max_lag}")
-        for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0)):
-            if self.mode != "async" and getattr(self, name) != off:
-                raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {self.mode}")
-        self.check_algo_options()
-        self.check_sil_options()
-        if self.critic_warmup < 0:
-            raise ConfigError(f"--critic-warmup must be >= 0 frames, got {self.critic_warmup}")
-        if self.max_rollbacks < 0:
-            raise ConfigError(f"--max-rollbacks must be >= 0, got {self.max_rollbacks}")
-        if self.resume and self.run_dir and Path(self.run_dir).resolve() != Path(self.resume).resolve():
-            raise ConfigError(f"--run-dir {self.run_dir} and --resume {self.resume} name different folders")
-        check_choices(self)
+        """Raise ConfigError naming the first option whose value makes no sense (the rules: a3c/checks.py)."""
+        from a3c import checks  # it reads this module's DEFAULTS, so it is imported once they exist
+
+        checks.validate(self)
         return self
-
-    def check_sil_options(self) -> None:
-        if self.sil_coef < 0 and self.sil_coef != AUTO:
-            raise ConfigError(
-                f"--sil-coef must be >= 0 (0 is off), or -1 to choose it from the worker count, got {self.sil_coef}"
-            )
-        if self.sil_coef > 0 and self.policy != "categorical":
-            raise ConfigError(
-                f"--sil-coef: self-imitation's memory holds discrete actions, not --policy {self.policy}'s"
-            )
-        if not self.sil_coef:
-            for name in ("sil_batch", "sil_capacity", "sil_value_coef", "sil_priority"):
-                if getattr(self, name) != DEFAULTS[name]:
-                    raise ConfigError(f"{flag(name)} shapes self-imitation, which is off: give --sil-coef too")
-            return
-        if self.sil_batch < 1:
-            raise ConfigError(f"--sil-batch must be >= 1, got {self.sil_batch}")
-        # a whole episode (at most 1,000 agent steps) and its stacks must fit in each env's share
-        if self.sil_capacity // self.envs_per_worker < 1000 + self.frame_stack:
-            raise ConfigError(
-                f"--sil-capacity must give each of the {self.envs_per_worker} envs at least "
-                f"{1000 + self.frame_stack} steps, got {self.sil_capacity}"
-            )
-        for name in ("sil_value_coef", "sil_priority"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{flag(name)} must be >= 0, got {getattr(self, name)}")
-
-    def check_algo_options(self) -> None:
-        """Refuse an option of the other algorithm (one set away from its default), and DDQN's own bounds."""
-        others = DDQN_ONLY if self.algo == "a3c" else A3C_ONLY
-        for name in others:
-            # a DDQN run's config from before self-imitation's weight was chosen from W says 0, the default then
-            if getattr(self, name) != DEFAULTS[name] and not (name == "sil_coef" and self.sil_coef == 0):
-                raise ConfigError(
-                    f"{flag(name)} is an option of --algo {'ddqn' if self.algo == 'a3c' else 'a3c'}, not of --algo {self.algo}"
-                )
-        if self.algo != "ddqn":
-            return
-        if not self.expert_beta and self.expert_frames != DEFAULTS["expert_frames"]:
-            raise ConfigError("--expert-frames sets how long --expert-beta lasts, which is off: give --expert-beta too")
-        for name in ("epsilon_start", "epsilon_end", "expert_beta"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ConfigError(f"{flag(name)} is a probability, in [0, 1]; got {getattr(self, name)}")
-        if self.learning_starts < self.batch_size:
-            raise ConfigError(
-                f"--learning-starts must be at least --batch-size ({self.batch_size}) steps, got {self.learning_starts}"
-            )
-        if self.replay_capacity < self.learning_starts + self.frame_stack + self.td_steps:
-            raise ConfigError(
-                f"--replay-capacity must hold --learning-starts ({self.learning_starts}) steps and a stack and "
-                f"target more, got {self.replay_capacity}"
-            )
 
     def resolved_run_dir(self) -> Path:
         if self.resume:
@@ -447,18 +303,6 @@ class Config:
         # Options a saved config may predate, at the value every run before them had, whatever the default now.
         return cls(**{**PREDATED, **data})
 
-
-# Options that only one algorithm reads: given to the other, they are refused (Config.check_algo_options).
-A3C_ONLY = (
-    "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
-    "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip",
-    "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale", "sil_coef", "sil_batch",
-    "sil_capacity", "sil_value_coef", "sil_priority",
-)  # fmt: skip
-DDQN_ONLY = (
-    "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
-    "epsilon_start", "epsilon_end", "epsilon_frames", "expert_beta", "expert_frames",
-)  # fmt: skip
 
 # Options that had another name before, as config.json and the CLI may still give them: {old: now}.
 RENAMED = {"total_steps": "total_frames"}
@@ -498,13 +342,9 @@ PREDATED = {
 }
 
 
-def check_choices(options) -> None:
-    """Raise ConfigError for the first Literal-typed field of the dataclass `options` whose value is not one of
-    its choices (argparse checks the CLI; this checks a config read back from a file or a message)."""
-    for name, hint in typing.get_type_hints(type(options)).items():
-        if typing.get_origin(hint) is Literal and getattr(options, name) not in typing.get_args(hint):
-            choices = ", ".join(typing.get_args(hint))
-            raise ConfigError(f"{flag(name)} must be one of {choices}, got {getattr(options, name)!r}")
+AUTO = (
+    -1.0
+)  # the value of an option whose default is "chosen from the worker count" (a3c.auto) where 0 is a real choice
 
 
 def flag(name: str) -> str:
@@ -580,137 +420,6 @@ def given_options(argv: list[str]) -> dict:
     return vars(build_parser(defaults=False).parse_args(argv))
 
 
-# Options that decide the network's shape or its inputs and outputs: a checkpoint only fits its own.
-NETWORK_OPTIONS = ("algo", "model", "hidden_size", "frame_stack", "action_set", "torso", "norm", "policy")
-
-
-def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:
-    """The saved config of run_dir with the options given on the command line applied, and those changes.
-
-    Raises ConfigError for a folder that holds no run, and for a change the checkpoint cannot follow.
-    """
-    path = run_dir / "config.json"
-    if not run_dir.is_dir():
-        raise ConfigError(f"--resume {run_dir}: no such run folder")
-    if not (run_dir / "checkpoints" / "last.pt").is_file():
-        raise ConfigError(f"--resume {run_dir}: it holds no checkpoints/last.pt to continue from")
-    try:
-        saved = Config.from_dict(json.loads(path.read_text())["config"])
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ConfigError(f"--resume {run_dir}: cannot read {path.name} ({e})") from None
-    changes = {}
-    for name, value in given.items():
-        if name in ("resume", "run_dir") or getattr(saved, name) == value:
-            continue
-        if name in ("init_from", "freeze"):
-            raise ConfigError(f"{flag(name)} cannot change on --resume: the run started with {getattr(saved, name)!r}")
-        if name in NETWORK_OPTIONS:
-            raise ConfigError(
-                f"{flag(name)} cannot change on --resume: the checkpoint's network was built with "
-                f"{flag(name)} {getattr(saved, name)}"
-            )
-        changes[name] = {"was": getattr(saved, name), "now": value}
-    merged = dataclasses.replace(saved, **{k: v["now"] for k, v in changes.items()})
-    merged.resume, merged.run_dir = str(run_dir), str(run_dir)
-    return merged.validate(), changes
-
-
-def check_run_dir(run_dir: Path) -> None:
-    """Refuse to mix two runs in one folder."""
-    if run_dir.exists() and (any(run_dir.glob("events.out.tfevents.*")) or (run_dir / "config.json").exists()):
-        raise ConfigError(f"--run-dir {run_dir} already holds a run; continue it with --resume {run_dir}")
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"--run-dir {run_dir} exists and is not a folder")
-    if not run_dir.exists():
-        # Every rank would otherwise fail on its own, after mpirun has started them all. Making (and removing)
-        # a folder where the run's would go proves it can be made, and leaves nothing behind.
-        parent = run_dir.absolute().parent
-        while not parent.exists():
-            parent = parent.parent
-        try:
-            if not parent.is_dir():
-                raise NotADirectoryError(f"{parent} is not a folder")
-            Path(tempfile.mkdtemp(prefix=".a3c-probe-", dir=parent)).rmdir()
-        except OSError as e:
-            raise ConfigError(f"--run-dir {run_dir} cannot be created ({e.strerror or e})") from None
-
-
-def write_config(
-    cfg: Config, run_dir: Path, world_size: int, resumed_at: int | None = None, changes=None, auto=None, init=None
-):
-    """config.json: the config in force, the seeds, which values were chosen from the worker count, what the
-    network of --init-from had cost (`init_record`), and on a resume a record of where and what changed."""
-    path = run_dir / "config.json"
-    resumes, saved = [], {}
-    if resumed_at is not None:
-        saved = json.loads(path.read_text()) if path.exists() else {}
-        resumes = saved.get("resumes", [])
-        seeds = {r: worker_seed(cfg.seed, r, resumed_at) for r in range(1, world_size)}
-        resumes.append({"frames": resumed_at, "changes": changes or {}, "world_size": world_size, "seeds": seeds})
-    data = {
-        "config": cfg.to_dict(),
-        "world_size": world_size,
-        "seeds": {"master": cfg.seed, "workers": {str(r): worker_seed(cfg.seed, r) for r in range(1, world_size)}},
-        "auto": saved.get("auto", {}) if auto is None else auto,
-        "init_from": saved.get("init_from", {}) if init is None else init,
-        "resumes": resumes,
-    }
-    write_json(path, data, indent=2)
-
-
-def init_record(path: Path, state: dict) -> dict:
-    """What the network a run starts from cost: the env frames it was trained or pretrained on and the seconds
-    that took, from its checkpoint. a3c.tools.efficiency counts those frames in the run's budget."""
-    return {
-        "checkpoint": str(path),
-        "pretrained": "pretrain" in state,
-        "frames": int(state.get("frames", 0)),
-        "trained_seconds": float(state.get("trained_seconds", 0.0)),
-    }
-
-
-def write_json(path: Path, data, indent: int | None = None) -> None:
-    """Write through a temporary file renamed over `path`, so a reader never sees half a file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=indent) + "\n")
-    tmp.replace(path)
-
-
-# The learning rate 2 workers train well with (runs/reference), and what it becomes for W workers. A gradient
-# computed while W - 1 others were applied is stale by about W - 1 steps of this size, so the step shrinks as
-# the lag grows. The square root, not 1/lag, because 1/lag measured slower than the full step at 15 workers,
-# and 1e-3 / sqrt(14) ~ 2.7e-4 is where the measured optimum at 15 workers lay (runs/baseline/lag-w15).
-BASE_LR = 1e-3
-# Double DQN's, by the same rule: about the lr DQN implementations step a minibatch of 32 with.
-BASE_LR_DDQN = 1e-4
-
-
-# Self-imitation for W workers. At 16, with 15 gradients of lag, --sil-coef 1 was the one recipe measured to
-# reach a moving average of 800 (the plain one stalled under 500); at 2 it removed the falls but reached 800
-# 0.7-1.3 M frames later than the plain recipe with the guard, at 1 or at 0.3 (runs/EXPERIMENTS.md, "--sil-coef").
-# So it is on where the lag is, from SIL_FROM_WORKERS, at the weight measured at 16.
-SIL_COEF = 1.0
-SIL_FROM_WORKERS = 4
-AUTO = -1.0  # the value of an option whose default is "chosen from the worker count" where 0 is a real choice
-
-
-def auto_settings(cfg: Config, workers: int) -> dict:
-    """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1): {field: value}."""
-    chosen = {}
-    lag = max(1.0, (workers - 1) ** 0.5)
-    if cfg.lr == 0:
-        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / lag
-    if cfg.sil_coef == AUTO and cfg.algo == "a3c":
-        on = workers >= SIL_FROM_WORKERS and cfg.policy == "categorical"
-        chosen["sil_coef"] = SIL_COEF if on else 0.0
-    return chosen
-
-
-def describe_auto(chosen: dict, workers: int) -> str:
-    settings = ", ".join(f"{flag(k)} {v:,}" if isinstance(v, int) else f"{flag(k)} {v:.3g}" for k, v in chosen.items())
-    return f"chosen for {workers} workers: {settings} (give the option to set it yourself)"
-
-
 # Training env seeds live at or above this, test seeds (a3c.evaluate) below it, so that a policy is never scored
 # on a track it trained on, whatever the run's seed, rank count or resume point.
 TRAIN_SEEDS_FROM = 2**31
@@ -732,34 +441,3 @@ def worker_seed(seed: int, rank: int, start_frame: int = 0, restart: int = 0, en
 def hparams_markdown(cfg: Config) -> str:
     rows = "\n".join(f"|{k}|{v}|" for k, v in cfg.to_dict().items())
     return "|param|value|\n|-|-|\n" + rows
-
-
-def preflight(argv: list[str]) -> Config:
-    """The config a command line means, checked as far as possible without torch or MPI."""
-    cfg = parse_args(argv)
-    if cfg.resume:
-        cfg, _ = resumed_config(Path(cfg.resume), given_options(argv))
-    else:
-        check_run_dir(cfg.resolved_run_dir())
-    return cfg
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Check a training command line without starting MPI (mpirun.sh calls this first).
-
-    With --print-run-dir first, also prints the folder the run will use, which mpirun.sh needs to resume it.
-    """
-    argv = sys.argv[1:] if argv is None else list(argv)
-    print_dir = argv[:1] == ["--print-run-dir"]
-    try:
-        cfg = preflight(argv[1:] if print_dir else argv)
-    except ConfigError as e:
-        print(f"a3c.train: error: {e}", file=sys.stderr)
-        return 2
-    if print_dir:
-        print(cfg.resolved_run_dir())
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -65,7 +65,8 @@ class Pretrain:
     is trained, and the value head stays as initialised"""
 
     def validate(self):
-        from a3c.config import ConfigError, check_choices, flag
+        from a3c.checks import check_choices
+        from a3c.config import ConfigError, flag
 
         for name in ("rounds", "episodes_per_round", "epochs", "batch_size", "max_states"):
             if getattr(self, name) < 1:

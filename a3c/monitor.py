@@ -10,7 +10,8 @@ import numpy as np
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams
 
-from a3c.config import Config, hparams_markdown, write_json
+from a3c.config import Config, hparams_markdown
+from a3c.rundir import write_json
 
 # In the order of the gradient header's statistics (comm.G_STATS).
 UPDATE_TAGS = (

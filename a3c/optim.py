@@ -110,7 +110,7 @@ class Adam(KeepsOptions, torch.optim.Adam):
 
 def make_optimizer(cfg: Config, params) -> torch.optim.Optimizer:
     if cfg.lr == 0:  # a silent lr of 0 would train nothing and look healthy
-        raise ValueError("lr 0 means 'choose it from the worker count': resolve it with config.auto_settings first")
+        raise ValueError("lr 0 means 'choose it from the worker count': resolve it with a3c.auto.auto_settings first")
     if cfg.optimizer == "adam":
         return Adam(params, lr=cfg.lr, eps=cfg.optim_eps)
     return RMSpropTF(params, lr=cfg.lr, alpha=cfg.rmsprop_alpha, eps=cfg.optim_eps, clip=cfg.update_clip)

@@ -21,7 +21,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
 
-from a3c import config, exit_with
+from a3c import config, exit_with, rundir
 from a3c.config import Config, ConfigError
 from a3c.dagger import CONFIG_OPTIONS, Pretrain
 from a3c.shutdown import EXIT_BAD_INPUT, StopRequest
@@ -54,7 +54,7 @@ def parse_args(argv: list[str]) -> tuple[Config, Pretrain]:
 def check_new_run_dir(cfg: Config):
     run_dir = cfg.resolved_run_dir()
     try:
-        config.check_run_dir(run_dir)
+        rundir.check_run_dir(run_dir)
     except ConfigError as e:
         if "already holds a run" in str(e):  # its own advice, --resume, is a3c.train's
             raise ConfigError(
@@ -69,7 +69,7 @@ def prepare(argv: list[str], world_size: int) -> tuple[Config, Pretrain]:
     run_dir = check_new_run_dir(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg.run_dir = str(run_dir)
-    config.write_json(
+    rundir.write_json(
         run_dir / "config.json",
         {"config": cfg.to_dict(), "pretrain": dataclasses.asdict(options), "world_size": world_size},
         indent=2,

@@ -15,7 +15,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 # SDL would otherwise install its own SIGINT/SIGTERM handlers over ours when pygame starts a display.
 os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
 
-from a3c import config, exit_with
+from a3c import auto, config, exit_with, rundir
 from a3c.config import ConfigError
 from a3c.shutdown import EXIT_BAD_INPUT, EXIT_CHECKPOINT_FAILED, EXIT_WORKER_FAILED, StopRequest
 
@@ -35,7 +35,7 @@ def checked_checkpoint(path, cfg, option: str, against: str) -> dict:
         saved, _, state = load_model(path)  # also proves the weights fit the network they claim
     except CheckpointError as e:
         raise ConfigError(f"{option}: {e}") from None
-    for name in config.NETWORK_OPTIONS:
+    for name in rundir.NETWORK_OPTIONS:
         if getattr(saved, name) != getattr(cfg, name):
             raise ConfigError(
                 f"{option}: {path} holds a network with {config.flag(name)} {getattr(saved, name)}, "
@@ -96,7 +96,7 @@ def prepare(argv: list[str], world_size: int, hosts=None):
     each rank's (host name, memory available there), for check_memories."""
     cfg = config.parse_args(argv)
     if not cfg.resume:
-        chosen = config.auto_settings(cfg, world_size - 1)
+        chosen = auto.auto_settings(cfg, world_size - 1)
         cfg = dataclasses.replace(cfg, **chosen).validate()  # what was chosen may turn another option's meaning off
         cfg = check_memories(cfg, hosts, chosen, config.given_options(argv))
         init = {}
@@ -104,23 +104,23 @@ def prepare(argv: list[str], world_size: int, hosts=None):
             from pathlib import Path
 
             path = Path(cfg.init_from)
-            init = config.init_record(path, checked_checkpoint(path, cfg, "--init-from", "this run's options give"))
+            init = rundir.init_record(path, checked_checkpoint(path, cfg, "--init-from", "this run's options give"))
         run_dir = cfg.resolved_run_dir()
-        config.check_run_dir(run_dir)
+        rundir.check_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         cfg.run_dir = str(run_dir)
-        config.write_config(cfg, run_dir, world_size, auto=chosen, init=init)
+        rundir.write_config(cfg, run_dir, world_size, auto=chosen, init=init)
         if chosen:
-            print(f"a3c: {config.describe_auto(chosen, world_size - 1)}", flush=True)
+            print(f"a3c: {auto.describe_auto(chosen, world_size - 1)}", flush=True)
         return cfg, None, {}
     from pathlib import Path
 
-    cfg, changes = config.resumed_config(Path(cfg.resume), config.given_options(argv))
+    cfg, changes = rundir.resumed_config(Path(cfg.resume), config.given_options(argv))
     check_memories(cfg, hosts)  # a resumed run keeps its capacity: its memory files were written for it
     state = checked_checkpoint(
         Path(cfg.resume) / "checkpoints" / "last.pt", cfg, "--resume", "the run's config.json says"
     )
-    config.write_config(cfg, Path(cfg.run_dir), world_size, resumed_at=int(state["frames"]), changes=changes)
+    rundir.write_config(cfg, Path(cfg.run_dir), world_size, resumed_at=int(state["frames"]), changes=changes)
     return cfg, state, changes
 
 

@@ -116,7 +116,7 @@ class Rollout:
     def __init__(self, cfg: Config, rank: int, start_frame: int = 0):
         if cfg.sil_coef < 0:  # -1 would subtract the imitation loss
             raise ValueError(
-                "--sil-coef -1 means 'choose it from the worker count': resolve it with config.auto_settings"
+                "--sil-coef -1 means 'choose it from the worker count': resolve it with a3c.auto.auto_settings"
             )
         self.cfg = cfg
         self.key = (cfg.seed, rank, start_frame)

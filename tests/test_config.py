@@ -12,14 +12,12 @@ from a3c.config import (
     Config,
     ConfigError,
     build_parser,
-    check_run_dir,
     field_docs,
     given_options,
     parse_args,
-    resumed_config,
     worker_seed,
-    write_config,
 )
+from a3c.rundir import check_run_dir, resumed_config, write_config
 
 
 def test_every_field_has_a_docstring_and_a_flag():
@@ -97,7 +95,7 @@ def test_launcher_refuses_bad_value_in_one_line():
 def test_launcher_refuses_bad_rank_count_and_unknown_option():
     result = run("bash", "mpirun.sh", "-n", "1")
     assert result.returncode == 2 and "-n must be" in result.stderr
-    result = run(sys.executable, "-m", "a3c.config", "--no-such-option")
+    result = run(sys.executable, "-m", "a3c.rundir", "--no-such-option")
     assert result.returncode == 2 and "unrecognized arguments" in result.stderr
 
 
@@ -109,7 +107,7 @@ def test_help_lists_docstrings():
 
 def test_existing_run_dir_is_refused(tmp_path):
     write_config(Config(), tmp_path, world_size=2)
-    result = run(sys.executable, "-m", "a3c.config", "--run-dir", str(tmp_path))
+    result = run(sys.executable, "-m", "a3c.rundir", "--run-dir", str(tmp_path))
     assert result.returncode == 2 and "already holds a run" in result.stderr
 
 
@@ -154,7 +152,7 @@ def test_launcher_refuses_a_bad_restart_count():
 def test_the_options_left_to_the_worker_count_follow_it(workers, lr, sil):
     # lr 1e-3 / sqrt(W - 1), never above 1e-3: by hand, sqrt(4) = 2, sqrt(9) = 3, sqrt(16) = 4, sqrt(64) = 8;
     # self-imitation at weight 1 from 4 workers on, off below
-    from a3c.config import auto_settings
+    from a3c.auto import auto_settings
 
     assert auto_settings(Config(), workers) == {"lr": pytest.approx(lr), "sil_coef": sil}
     assert auto_settings(Config(lr=7e-4, sil_coef=0.0), workers) == {}  # an explicit value is never replaced
@@ -244,7 +242,7 @@ def test_options_renamed_since_keep_their_old_names():
 @pytest.mark.parametrize("option", [["--max-lag", "2"], ["--lag-scaling", "inverse"], ["--delay-compensation", "0.5"]])
 def test_the_async_only_options_are_refused_with_the_other_modes(mode, option):
     result = subprocess.run(
-        [sys.executable, "-m", "a3c.config", "--mode", mode, *option], capture_output=True, text=True, check=False
+        [sys.executable, "-m", "a3c.rundir", "--mode", mode, *option], capture_output=True, text=True, check=False
     )
     assert result.returncode == 2
     assert result.stderr.strip() == f"a3c.train: error: {option[0]} applies to --mode async only, not --mode {mode}"

@@ -9,7 +9,8 @@ import torch
 from gymnasium.wrappers import FrameStackObservation
 
 from a3c import comm
-from a3c.config import Config, ConfigError, auto_settings, parse_args
+from a3c.auto import auto_settings
+from a3c.config import Config, ConfigError, parse_args
 from a3c.dqn import ReplayMemory, double_dqn_targets, epsilon, expert_beta, target_due, td_loss
 
 

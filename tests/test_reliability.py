@@ -375,7 +375,7 @@ def test_resume_refuses_another_network(tmp_path):
         (["--resume", str(run_dir), "--run-dir", str(tmp_path)], "name different folders"),
     ]:
         result = subprocess.run(
-            [sys.executable, "-m", "a3c.config", *argv], cwd=ROOT, capture_output=True, text=True, check=False
+            [sys.executable, "-m", "a3c.rundir", *argv], cwd=ROOT, capture_output=True, text=True, check=False
         )
         assert result.returncode == 2 and message in result.stderr, (argv, result.stderr)
     # A last.pt from another network, copied into this run, is caught before training starts.

@@ -80,7 +80,8 @@ def main(argv=None) -> int:
     import torch
     from mpi4py import MPI
 
-    from a3c.config import BASE_LR, Config
+    from a3c.auto import BASE_LR
+    from a3c.config import Config
     from a3c.model import build_model, num_parameters
     from a3c.shutdown import StopRequest
 

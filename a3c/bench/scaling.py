@@ -54,10 +54,10 @@ def _alone(seconds: float, sil_coef: float) -> dict:
 def sil_weight(n: int, options: list[str]) -> float:
     """The self-imitation weight the trainer runs with for n workers and these options: the alone loops do the
     same work (self-imitation costs a worker about a fifth of its frames/s)."""
-    from a3c import config
+    from a3c import auto, config
 
     cfg = config.parse_args(options)
-    return config.auto_settings(cfg, n).get("sil_coef", cfg.sil_coef)
+    return auto.auto_settings(cfg, n).get("sil_coef", cfg.sil_coef)
 
 
 def alone(n: int, seconds: float, sil_coef: float = 0.0) -> dict:

@@ -1,0 +1,39 @@
+"""The settings chosen from the worker count W, for the options left to it (--lr 0, --sil-coef -1): an option
+given always wins. ./mpirun.sh prints the choice and config.json keeps it under "auto"."""
+
+from __future__ import annotations
+
+from a3c.config import AUTO, Config, flag
+
+# The learning rate 2 workers train well with (runs/reference), and what it becomes for W workers. A gradient
+# computed while W - 1 others were applied is stale by about W - 1 steps of this size, so the step shrinks as
+# the lag grows. The square root, not 1/lag, because 1/lag measured slower than the full step at 15 workers,
+# and 1e-3 / sqrt(14) ~ 2.7e-4 is where the measured optimum at 15 workers lay (runs/baseline/lag-w15).
+BASE_LR = 1e-3
+# Double DQN's, by the same rule: about the lr DQN implementations step a minibatch of 32 with.
+BASE_LR_DDQN = 1e-4
+
+
+# Self-imitation for W workers. At 16, with 15 gradients of lag, --sil-coef 1 was the one recipe measured to
+# reach a moving average of 800 (the plain one stalled under 500); at 2 it removed the falls but reached 800
+# 0.7-1.3 M frames later than the plain recipe with the guard, at 1 or at 0.3 (runs/EXPERIMENTS.md, "--sil-coef").
+# So it is on where the lag is, from SIL_FROM_WORKERS, at the weight measured at 16.
+SIL_COEF = 1.0
+SIL_FROM_WORKERS = 4
+
+
+def auto_settings(cfg: Config, workers: int) -> dict:
+    """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1): {field: value}."""
+    chosen = {}
+    lag = max(1.0, (workers - 1) ** 0.5)
+    if cfg.lr == 0:
+        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / lag
+    if cfg.sil_coef == AUTO and cfg.algo == "a3c":
+        on = workers >= SIL_FROM_WORKERS and cfg.policy == "categorical"
+        chosen["sil_coef"] = SIL_COEF if on else 0.0
+    return chosen
+
+
+def describe_auto(chosen: dict, workers: int) -> str:
+    settings = ", ".join(f"{flag(k)} {v:,}" if isinstance(v, int) else f"{flag(k)} {v:.3g}" for k, v in chosen.items())
+    return f"chosen for {workers} workers: {settings} (give the option to set it yourself)"

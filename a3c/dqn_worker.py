@@ -1,6 +1,6 @@
 """A Double DQN worker (--algo ddqn): act epsilon-greedily, remember, and send a minibatch's gradient.
 
-It has the A3C worker's interface (a3c/worker.py's run_worker drives both): collect() steps the env and fills
+It has the A3C worker's interface (a3c/worker_loop.py's run_worker drives both): collect() steps the env and fills
 the replay memory, gradient() writes the gradient of the Double DQN loss on a sampled minibatch into the send
 buffer. Rank 0 cannot tell the two apart, except that a worker whose memory is still filling sends its frames
 and episodes with no gradient (comm.STATUS_NO_GRADIENT).

@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
 
     configure_rank()
     if world.rank != 0:
-        from a3c.worker import run_worker
+        from a3c.worker_loop import run_worker
 
         return run_worker(cfg, world, stop, start_frame)
 

@@ -1,7 +1,7 @@
 #!/bin/bash
 # The scaling table and plot: frames to each moving-average target against the worker count, for the old
 # default (lr 1e-3 at every worker count), the lr from W ("newdefault": lr 1e-3/sqrt(W-1)) and today's default
-# ("default": that lr, and --sil-coef 1 from 4 workers on, so its runs at 4 and 16 are the sil1 ones). At 2
+# ("default": that lr, and --sil-coef 1 from 4 workers on, so its runs at 4, 8 and 16 are the sil1 ones). At 2
 # workers the three are the same recipe, so the three committed 2-worker default runs serve all three
 # (lag-w15/w2-plain and w15-plain ran a constant lr to a 1.5 M budget, the rest the default linear schedule
 # over 6 M; runs/reference had the guard on, which first acted at 1.54 M frames). w15-plain-seed2 is left out:
@@ -27,9 +27,11 @@ RUNS=(
   --run w2-kltarget0.001start700-seed2=$S/w2-kltarget0.001-start700-seed2
   --run w2-sil1-seed2=$S/w2-sil1-seed2 --run w2-sil1-seed3=$S/w2-sil1-seed3 --run w16-sil1-seed1=$S/w16-sil1-seed1
   --run w2-sil1-entfloor0.2-seed2=$S/w2-sil1-entfloor0.2-seed2 --run w2-sil0.3-seed3=$S/w2-sil0.3-seed3
-  --run w16-sil1-seed2=$S/w16-sil1-seed2 --run w4-sil1-seed1=$S/w4-sil1-seed1
+  --run w16-sil1-seed2=$S/w16-sil1-seed2 --run w4-sil1-seed1=$S/w4-sil1-seed1 --run w8-sil1-seed1=$S/w8-sil1-seed1
+  --run w2-sil1lr5.8e-4-seed2=$S/w2-sil1-lr5.8e-4-seed2
   --run w2-default-seed1=$B/lag-w15/w2-plain --run w2-default-seed2=$B/reference-6M
   --run w2-default-seed3=runs/reference --run w4-default-seed1=$S/w4-sil1-seed1
+  --run w8-default-seed1=$S/w8-sil1-seed1
   --run w16-default-seed1=$S/w16-sil1-seed1 --run w16-default-seed2=$S/w16-sil1-seed2
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)

@@ -28,11 +28,12 @@ RUNS=(
   --run w2-sil1-seed2=$S/w2-sil1-seed2 --run w2-sil1-seed3=$S/w2-sil1-seed3 --run w16-sil1-seed1=$S/w16-sil1-seed1
   --run w2-sil1-entfloor0.2-seed2=$S/w2-sil1-entfloor0.2-seed2 --run w2-sil0.3-seed3=$S/w2-sil0.3-seed3
   --run w16-sil1-seed2=$S/w16-sil1-seed2 --run w4-sil1-seed1=$S/w4-sil1-seed1 --run w8-sil1-seed1=$S/w8-sil1-seed1
+  --run w8-sil1-seed2=$S/w8-sil1-seed2
   --run w2-sil1lr5.8e-4-seed2=$S/w2-sil1-lr5.8e-4-seed2
   --run w2-sil1lr5.8e-4-seed3=$S/w2-sil1-lr5.8e-4-seed3
   --run w2-default-seed1=$B/lag-w15/w2-plain --run w2-default-seed2=$B/reference-6M
   --run w2-default-seed3=runs/reference --run w4-default-seed1=$S/w4-sil1-seed1
-  --run w8-default-seed1=$S/w8-sil1-seed1
+  --run w8-default-seed1=$S/w8-sil1-seed1 --run w8-default-seed2=$S/w8-sil1-seed2
   --run w16-default-seed1=$S/w16-sil1-seed1 --run w16-default-seed2=$S/w16-sil1-seed2
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)

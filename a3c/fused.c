@@ -36,3 +36,17 @@ ptrdiff_t rmsprop(float *restrict param, float *restrict square_avg, const float
     }
     return clipped;
 }
+
+/* The unbounded step above, with each new weight also written to out: the parameters a worker is sent next,
+ * stored in the same pass instead of read back for a copy afterwards (bit for bit that copy). */
+void rmsprop_into(float *restrict param, float *restrict square_avg, const float *restrict grad,
+                  float *restrict out, ptrdiff_t n, float alpha, float one_minus_alpha, float eps, float neg_lr) {
+    for (ptrdiff_t i = 0; i < n; i++) {
+        float g = grad[i];
+        float s = square_avg[i] * alpha + one_minus_alpha * g * g;
+        square_avg[i] = s;
+        float w = param[i] + neg_lr * g / (sqrtf(s) + eps);
+        param[i] = w;
+        out[i] = w;
+    }
+}

@@ -24,6 +24,8 @@ def _declare(lib) -> None:
     p, f = ctypes.c_void_p, ctypes.c_float
     lib.rmsprop.argtypes = [p, p, p, ctypes.c_ssize_t, f, f, f, f, f]
     lib.rmsprop.restype = ctypes.c_ssize_t
+    lib.rmsprop_into.argtypes = [p, p, p, p, ctypes.c_ssize_t, f, f, f, f]
+    lib.rmsprop_into.restype = None
 
 
 _LIBRARY = native_build.Library(
@@ -48,13 +50,20 @@ def rmsprop(
     alpha: float,
     eps: float,
     clip: float = 0.0,
+    out: torch.Tensor | None = None,
 ) -> int | None:
     """One RMSprop step (no momentum, not centred) in place, each element's step bounded by clip * lr when
-    clip > 0; the number of elements bounded, or None, with nothing done, where it cannot run."""
+    clip > 0; the number of elements bounded, or None, with nothing done, where it cannot run. With `out`
+    (unbounded steps only) the new weights are also written there, in the same pass."""
     lib = native()
-    if lib is None or not (_flat32(param) and _flat32(square_avg) and _flat32(grad)):
+    tensors = (param, square_avg, grad) if out is None else (param, square_avg, grad, out)
+    if lib is None or not all(_flat32(t) for t in tensors) or (out is not None and clip > 0):
         return None
-    if not param.numel() == square_avg.numel() == grad.numel():
-        raise ValueError(f"rmsprop: sizes differ: {param.numel()}, {square_avg.numel()}, {grad.numel()}")
+    if len({t.numel() for t in tensors}) != 1:
+        raise ValueError(f"rmsprop: sizes differ: {[t.numel() for t in tensors]}")
+    if out is not None:
+        ptrs = param.data_ptr(), square_avg.data_ptr(), grad.data_ptr(), out.data_ptr()
+        lib.rmsprop_into(*ptrs, param.numel(), alpha, 1 - alpha, eps, -lr)
+        return 0
     ptrs = param.data_ptr(), square_avg.data_ptr(), grad.data_ptr()
     return lib.rmsprop(*ptrs, param.numel(), alpha, 1 - alpha, eps, -lr, clip)

@@ -37,18 +37,33 @@ class Modes:
         self.counters.rejected_gradients += 1
         return False
 
-    def update(self, grad: torch.Tensor, lr_scale: float = 1.0) -> None:
+    def update(self, grad: torch.Tensor, lr_scale: float = 1.0, answering: int | None = None) -> None:
+        """One optimizer step on `grad`. `answering`: the worker the new parameters go to next, whose outbox the
+        compiled step can fill as it goes (one pass over the weights fewer than stepping, then copying)."""
         self.trainable.grad = grad[self.frozen :]  # a view of the receive buffer: no copy
         set_lr(self.optimizer, self.current_lr() * lr_scale)
         with self.phases("step"):
             if self.conv_before is None:
-                self.optimizer.step()
+                into = self.writable_outbox(answering)
+                if self.optimizer.step(out=self.link_outs[into]) if into is not None else self.optimizer.step():
+                    self.links[into].holds = (self.counters.updates + 1, self.epoch)
             else:  # --conv-lr-scale: the optimizer's own step, shortened where it lands on the conv layers
                 conv = self.flat[: self.conv_before.numel()]
                 self.conv_before.copy_(conv)
                 self.optimizer.step()
                 conv.sub_(self.conv_before).mul_(self.cfg.conv_lr_scale).add_(self.conv_before)
         self.counters.updates += 1
+
+    def writable_outbox(self, i: int | None) -> int | None:
+        """i, if the step may write worker i's next parameters into its outbox: the optimizer can (the compiled
+        RMSprop), no send is still reading the buffer, and the frozen weights a step leaves alone are already
+        there (the outbox was filled since the last rollback)."""
+        if i is None or not getattr(self.optimizer, "compiled", False):
+            return None
+        link = self.links[i]
+        if self.frozen and (link.holds is None or link.holds[1] != self.epoch):
+            return None
+        return i if comm.wait(link.sending, self.cfg.poll_interval, give_up=self.past_deadline) else None
 
     def lag(self, i: int) -> int:
         """Updates applied since worker i's parameters were sent (by other workers, or by rollbacks)."""
@@ -66,7 +81,7 @@ class Modes:
                 self.compensate(i)
             scale = 1.0 / lag if cfg.lag_scaling == "inverse" and lag > 1 else 1.0
             c.lag_scaled += int(scale < 1.0)
-            self.update(self.link_grads[i], scale)
+            self.update(self.link_grads[i], scale, answering=i)
 
     def compensate(self, i: int) -> None:
         """DC-ASGD: g <- g + lambda * g * g * (w_now - w_sent), in place in the receive buffer. Worker i's send
@@ -85,7 +100,7 @@ class Modes:
         itself, bit for bit."""
         used = [i for i in ready if self.links[i].carries_gradient() and self.current(i) and self.finite(i)]
         if len(ready) == 1 and used:
-            self.update(self.link_grads[used[0]])
+            self.update(self.link_grads[used[0]], answering=used[0])
         elif used:
             total = self.mean_grad
             total.copy_(self.link_grads[used[0]])

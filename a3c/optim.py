@@ -77,14 +77,22 @@ class RMSpropTF(KeepsOptions, torch.optim.Optimizer):
         return state["square_avg"]
 
     @torch.no_grad()
-    def step(self, closure=None):
+    def step(self, closure=None, out: torch.Tensor | None = None) -> bool:
+        """One step; with `out` (one parameter tensor only) the new weights are also written there in the same
+        compiled pass, where that can run. True if they were: otherwise `out` is untouched."""
+        wrote = False
         for group in self.param_groups:
             lr, alpha, eps, clip = group["lr"], group["alpha"], group["eps"], group.get("clip", 0.0)
             for p in group["params"]:
                 if p.grad is None:
                     continue
                 grad, square_avg = p.grad, self.square_avg(p)
-                clipped = fused.rmsprop(p, square_avg, grad, lr, alpha, eps, clip) if self.compiled else None
+                clipped = None
+                if self.compiled and out is not None and clip <= 0:
+                    clipped = fused.rmsprop(p, square_avg, grad, lr, alpha, eps, clip, out=out)
+                    wrote = clipped is not None
+                elif self.compiled:
+                    clipped = fused.rmsprop(p, square_avg, grad, lr, alpha, eps, clip)
                 if clipped is None:
                     scratch = self.scratch.get(p)
                     if scratch is None:
@@ -100,6 +108,7 @@ class RMSpropTF(KeepsOptions, torch.optim.Optimizer):
                         clipped = 0
                 self.clipped += clipped
                 self.state[p]["step"] += 1
+        return wrote
 
 
 class Adam(KeepsOptions, torch.optim.Adam):

@@ -10,8 +10,9 @@ import time
 import numpy as np
 import pytest
 import torch
+from mpi4py import MPI
 
-from a3c import comm
+from a3c import comm, fused
 from a3c.bench.scaling import saturation_point
 from a3c.config import Config
 from a3c.master import Master
@@ -37,6 +38,17 @@ def gradient(m: Master, i: int, values, version=None) -> None:
     link.inbox.payload[:] = np.resize(np.asarray(values, np.float32), link.inbox.payload.size)
     link.inbox.ints[comm.G_VERSION] = m.counters.updates if version is None else version
     link.inbox.ints[comm.G_STATUS] = comm.STATUS_OK
+
+
+class RecordingRanks(ThreeRanks):
+    """ThreeRanks whose sends complete at once, each kept as (destination, the buffer as it was sent)."""
+
+    def __init__(self):
+        self.sent = []
+
+    def Isend(self, buf, dest, tag):
+        self.sent.append((dest, buf.copy()))
+        return MPI.REQUEST_NULL
 
 
 def test_the_linear_schedule_falls_to_zero_at_the_budget_and_stays_there():
@@ -104,6 +116,53 @@ def test_gradients_from_before_a_rollback_are_dropped_and_counted(tmp_path):
     gradient(m, 0, [1.0], version=4)
     m.apply(0, lag=1)
     assert np.array_equal(before, m.params) and m.counters.stale_gradients_dropped == 1
+    m.monitor.close()
+
+
+@pytest.mark.parametrize("options", [{}, {"freeze": "conv"}, {"conv_lr_scale": 0.5}], ids=["plain", "freeze", "convlr"])
+def test_each_worker_is_sent_the_current_weights_whether_the_step_wrote_them_or_the_reply_copied_them(
+    tmp_path, options
+):
+    """The compiled step writes the new weights into the outbox of the worker it answers, and the reply then
+    sends them without copying. Whatever the path, every message must carry exactly rank 0's weights: after
+    steps answering worker 1, after steps answering worker 2 (whose outbox is several versions behind), and
+    after a rollback, which replaces the weights outside any step. --conv-lr-scale changes the weights after
+    the step, so there the step must not write them; --freeze leaves the torso out of the step, so the
+    outbox's torso must come from the first full copy."""
+    if "freeze" in options:  # --freeze needs weights to start from
+        source = master(tmp_path / "source", seed=5)
+        assert source.save("last.pt")
+        source.monitor.close()
+        options = {**options, "init_from": str(tmp_path / "source" / "checkpoints" / "last.pt")}
+    world = RecordingRanks()
+    cfg = Config(run_dir=str(tmp_path / "run"), lr=1e-3, lr_schedule="constant", **options).validate()
+    m = Master(cfg, world, tmp_path / "run", StopRequest())
+    fusing = fused.native() is not None and not options.get("conv_lr_scale")
+
+    def reply_carries_the_weights(i):
+        m.reply(i, comm.CMD_TRAIN)
+        dest, buf = world.sent[-1]
+        assert dest == i + 1 and np.array_equal(buf[comm.PARAMS_HEADER :], m.params)
+        assert buf[: comm.PARAMS_HEADER].view(np.int32)[comm.P_VERSION] == m.counters.updates
+
+    reply_carries_the_weights(0)
+    reply_carries_the_weights(1)
+    assert m.save("best.pt")
+    best = m.params.copy()
+    for i in (0, 0, 0, 1, 0):
+        before = m.params.copy()
+        gradient(m, i, [0.5, -1.0, 2.0])
+        m.apply(i, m.lag(i))
+        assert not np.array_equal(m.params, before)  # it stepped
+        assert np.array_equal(m.links[i].outbox.payload, m.params) == fusing  # written by the step, or not yet
+        assert (m.links[i].holds == (m.counters.updates, m.epoch)) == fusing  # so the reply need not copy them
+        reply_carries_the_weights(i)
+    m.roll_back(0.0)
+    assert np.array_equal(m.params, best)
+    reply_carries_the_weights(0)
+    gradient(m, 1, [1.0])
+    m.apply(1, m.lag(1))
+    reply_carries_the_weights(1)
     m.monitor.close()
 
 

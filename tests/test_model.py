@@ -227,6 +227,31 @@ def test_compiled_rmsprop_step_is_the_float32_formula_exactly_and_torch_to_one_u
     assert float(mine_opt.state[mine]["step"]) == 3
 
 
+def test_the_compiled_step_into_an_outbox_is_the_step_and_then_a_copy_bit_for_bit():
+    """fused.rmsprop(out=...) writes each new weight to `out` as well, in the same pass: the weights, the square
+    average and `out` must be exactly what the plain compiled step and a copy give. A bounded step (clip > 0)
+    is not offered it, and leaves `out` alone."""
+    from a3c import fused
+
+    if fused.native() is None:
+        pytest.skip("no C compiler")
+    g = torch.Generator().manual_seed(3)
+    n = 10_007
+    w, grad = torch.randn(n, generator=g), torch.randn(n, generator=g) * 3
+    start = w.clone()
+    w_plain, s_plain, s_into = w.clone(), torch.full((n,), 0.5), torch.full((n,), 0.5)
+    out = torch.full((n,), float("nan"))
+    assert fused.rmsprop(w_plain, s_plain, grad, 1e-3, 0.99, 1e-5) == 0
+    assert fused.rmsprop(w, s_into, grad, 1e-3, 0.99, 1e-5, out=out) == 0
+    assert torch.equal(w, w_plain) and torch.equal(out, w_plain) and torch.equal(s_into, s_plain)
+    assert (w != start).float().mean() > 0.99  # the step moved (nearly) every weight
+    untouched = torch.full((n,), float("nan"))
+    assert fused.rmsprop(w, s_into, grad, 1e-3, 0.99, 1e-5, clip=0.1, out=untouched) is None
+    assert torch.isnan(untouched).all() and torch.equal(w, w_plain)  # nothing was done
+    with pytest.raises(ValueError, match="sizes differ"):
+        fused.rmsprop(w, s_into, grad, 1e-3, 0.99, 1e-5, out=out[:-1])
+
+
 def test_leaky_relu_passes_a_gradient_where_relu_passes_none():
     """A unit below 0 for every input: ReLU gives its weights no gradient (it cannot come back), LeakyReLU
     gives them 0.01 of the gradient a positive unit would get."""

@@ -15,23 +15,25 @@ BASE_LR_DDQN = 1e-4
 
 
 # Self-imitation for W workers. At 16, with 15 gradients of lag, --sil-coef 1 was the one recipe measured to
-# reach a moving average of 800 (the plain one stalled under 500); at 2 it removed the falls but reached 800
-# 0.7-1.3 M frames later than the plain recipe with the guard, at 1 or at 0.3 (runs/EXPERIMENTS.md, "--sil-coef").
-# So it is on where the lag is, from SIL_FROM_WORKERS, at the weight measured at 16.
+# reach a moving average of 800 (the plain one stalled under 500). At 2, at lr 1e-3, it removed the falls but
+# reached 800 0.7-1.3 M frames later than the plain recipe with the guard; at the lr 4 workers run with,
+# 1e-3/sqrt(3), it removed them and reached 800 sooner (runs/EXPERIMENTS.md, "--sil-coef", "the 4-worker lr").
+# So it is on at every worker count, at the weight measured at 16, and with it the lr never rises above 4
+# workers' (SIL_LAG_FLOOR gradients of lag).
 SIL_COEF = 1.0
-SIL_FROM_WORKERS = 4
+SIL_LAG_FLOOR = 3
 
 
 def auto_settings(cfg: Config, workers: int) -> dict:
     """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1): {field: value}."""
     chosen = {}
-    lag = max(1.0, (workers - 1) ** 0.5)
-    if cfg.lr == 0:
-        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / lag
+    sil = cfg.sil_coef
     if cfg.sil_coef == AUTO and cfg.algo == "a3c":
-        on = workers >= SIL_FROM_WORKERS and cfg.policy == "categorical"
-        chosen["sil_coef"] = SIL_COEF if on else 0.0
-    return chosen
+        sil = chosen["sil_coef"] = SIL_COEF if cfg.policy == "categorical" else 0.0
+    if cfg.lr == 0:
+        lag = max(workers - 1, SIL_LAG_FLOOR if cfg.algo == "a3c" and sil > 0 else 1)
+        chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / lag**0.5
+    return dict(sorted(chosen.items()))
 
 
 def describe_auto(chosen: dict, workers: int) -> str:

@@ -128,8 +128,8 @@ class Config:
     the value up to those returns: a policy that has stopped driving is pulled back to the driving it still
     remembers, where its own policy gradient has vanished (a stop before the budget keeps each worker's memory
     in checkpoints/sil-rank<R>.npz for --resume; after a kill -9 a resume starts them empty); 0: off; -1 chooses
-    it from the worker count W: 1 from 4 workers on, off below (see auto_settings), and off with --policy beta
-    (the memory holds discrete actions) or --algo ddqn"""
+    it (see auto_settings): 1 at any worker count, and off with --policy beta (the memory holds discrete
+    actions) or --algo ddqn"""
     sil_batch: int = 32
     """--sil-coef: stored steps in each gradient's self-imitation loss"""
     sil_capacity: int = 50_000
@@ -197,8 +197,8 @@ class Config:
     optimizer: Literal["rmsprop", "adam"] = "rmsprop"
     """optimizer held by rank 0"""
     lr: float = 0.0
-    """initial learning rate; 0 chooses it from the worker count W: 1e-3 / sqrt(W - 1), at most 1e-3, and with
-    --algo ddqn 1e-4 / sqrt(W - 1) (see auto_settings)"""
+    """initial learning rate; 0 chooses it from the worker count W: 1e-3 / sqrt(W - 1), at most 1e-3, and at
+    most 1e-3 / sqrt(3) with self-imitation on; with --algo ddqn 1e-4 / sqrt(W - 1) (see auto_settings)"""
     lr_schedule: Literal["linear", "constant"] = "linear"
     """linear anneals the learning rate to 0 at total_frames"""
     lr_return_start: float = 0.0

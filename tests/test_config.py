@@ -145,22 +145,26 @@ def test_launcher_refuses_a_bad_restart_count():
 
 
 @pytest.mark.parametrize(
-    "workers, lr, sil",
-    [(1, 1e-3, 0.0), (2, 1e-3, 0.0), (3, 1e-3 / 2**0.5, 0.0), (4, 1e-3 / 3**0.5, 1.0), (5, 5e-4, 1.0),
-     (10, 1e-3 / 3, 1.0), (17, 2.5e-4, 1.0), (65, 1.25e-4, 1.0)],
+    "workers, plain_lr, sil_lr",
+    [(1, 1e-3, 1e-3 / 3**0.5), (2, 1e-3, 1e-3 / 3**0.5), (3, 1e-3 / 2**0.5, 1e-3 / 3**0.5),
+     (4, 1e-3 / 3**0.5, 1e-3 / 3**0.5), (5, 5e-4, 5e-4), (10, 1e-3 / 3, 1e-3 / 3), (17, 2.5e-4, 2.5e-4),
+     (65, 1.25e-4, 1.25e-4)],
 )  # fmt: skip
-def test_the_options_left_to_the_worker_count_follow_it(workers, lr, sil):
+def test_the_options_left_to_the_worker_count_follow_it(workers, plain_lr, sil_lr):
     # lr 1e-3 / sqrt(W - 1), never above 1e-3: by hand, sqrt(4) = 2, sqrt(9) = 3, sqrt(16) = 4, sqrt(64) = 8;
-    # self-imitation at weight 1 from 4 workers on, off below
+    # self-imitation at weight 1 at every worker count, and with it the lag counts as at least 3 (the lr of 4
+    # workers, 1e-3 / sqrt(3) = 5.77e-4)
     from a3c.auto import auto_settings
 
-    assert auto_settings(Config(), workers) == {"lr": pytest.approx(lr), "sil_coef": sil}
+    assert auto_settings(Config(), workers) == {"lr": pytest.approx(sil_lr), "sil_coef": 1.0}
     assert auto_settings(Config(lr=7e-4, sil_coef=0.0), workers) == {}  # an explicit value is never replaced
-    assert auto_settings(Config(sil_coef=0.5), workers) == {"lr": pytest.approx(lr)}
+    assert auto_settings(Config(sil_coef=0.5), workers) == {"lr": pytest.approx(sil_lr)}
+    assert auto_settings(Config(sil_coef=0.0), workers) == {"lr": pytest.approx(plain_lr)}  # the plain recipe
+    assert auto_settings(Config(lr=7e-4), workers) == {"sil_coef": 1.0}
     # a Beta policy's continuous actions do not fit the memory; Double DQN has no self-imitation, and its
     # workers never read the option
-    assert auto_settings(Config(policy="beta"), workers) == {"lr": pytest.approx(lr), "sil_coef": 0.0}
-    assert auto_settings(Config(algo="ddqn"), workers) == {"lr": pytest.approx(lr / 10)}
+    assert auto_settings(Config(policy="beta"), workers) == {"lr": pytest.approx(plain_lr), "sil_coef": 0.0}
+    assert auto_settings(Config(algo="ddqn"), workers) == {"lr": pytest.approx(plain_lr / 10)}
 
 
 def test_a_run_records_what_was_chosen_for_its_worker_count(tmp_path):
@@ -174,10 +178,13 @@ def test_a_run_records_what_was_chosen_for_its_worker_count(tmp_path):
     cfg, _, _ = prepare(["--run-dir", str(tmp_path / "given"), "--lr", "1e-3", "--sil-coef", "0"], world_size=17)
     data = json.loads((tmp_path / "given" / "config.json").read_text())
     assert cfg.lr == 1e-3 and cfg.sil_coef == 0.0 and data["auto"] == {}
-    # an option that shapes self-imitation, where the worker count turns it off, is refused before any folder
+    # 2 workers get self-imitation too, and an lr no higher than 4 workers'
+    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "two")], world_size=3)
+    assert cfg.sil_coef == 1.0 and cfg.lr == pytest.approx(1e-3 / 3**0.5)
+    # an option that shapes self-imitation, where the choice turns it off, is refused before any folder
     with pytest.raises(ConfigError, match="--sil-batch shapes self-imitation, which is off"):
-        prepare(["--run-dir", str(tmp_path / "two"), "--sil-batch", "16"], world_size=3)
-    assert not (tmp_path / "two").exists()
+        prepare(["--run-dir", str(tmp_path / "beta"), "--sil-batch", "16", "--policy", "beta"], world_size=3)
+    assert not (tmp_path / "beta").exists()
 
 
 def test_a_double_dqn_run_saved_before_self_imitation_was_chosen_still_resumes(tmp_path):
@@ -252,6 +259,6 @@ def test_the_scaling_benchmarks_lone_workers_imitate_as_the_trainer_would():
     """a3c.bench.scaling compares N workers alone with the trainer at N: both must run the same loss."""
     from a3c.bench.scaling import sil_weight
 
-    assert sil_weight(2, []) == 0.0 and sil_weight(4, []) == 1.0 and sil_weight(15, []) == 1.0
+    assert sil_weight(1, []) == 1.0 and sil_weight(2, []) == 1.0 and sil_weight(15, []) == 1.0
     assert sil_weight(15, ["--sil-coef", "0"]) == 0.0 and sil_weight(2, ["--sil-coef", "0.5"]) == 0.5
     assert sil_weight(15, ["--policy", "beta"]) == 0.0

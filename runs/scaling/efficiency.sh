@@ -1,14 +1,14 @@
 #!/bin/bash
 # The scaling table and plot: frames to each moving-average target against the worker count, for the old
-# default (lr 1e-3 at every worker count), the lr from W ("newdefault": lr 1e-3/sqrt(W-1)) and today's default
-# ("default": that lr, and --sil-coef 1 from 4 workers on, so its runs at 4, 8 and 16 are the sil1 ones). At 2
-# workers the three are the same recipe, so the three committed 2-worker default runs serve all three
-# (lag-w15/w2-plain and w15-plain ran a constant lr to a 1.5 M budget, the rest the default linear schedule
-# over 6 M; runs/reference had the guard on, which first acted at 1.54 M frames). w15-plain-seed2 is left out:
-# it was stopped at 0.51 M frames, before any target. The plot shows the three defaults at 300, 500 and 800; the
-# table has every run. After the table, E(W) of every variant once more against the default's 2-worker runs
-# (--baseline newdefault): what a variant at W workers gives next to the recipe it would replace. Run from the
-# repository root.
+# default (lr 1e-3 at every worker count), the lr from W ("newdefault": lr 1e-3/sqrt(W-1), self-imitation off)
+# and today's default ("default": --sil-coef 1 at every worker count, with the lr 1e-3/sqrt(max(W-1, 3)), so
+# its runs at 4, 8 and 16 are the sil1 ones and at 2 the sil1-lr5.8e-4 ones). At 2 workers the old default and
+# newdefault are the same recipe, so the three committed 2-worker runs of it serve both (lag-w15/w2-plain and
+# w15-plain ran a constant lr to a 1.5 M budget, the rest the linear schedule over 6 M; runs/reference had the
+# guard on, which first acted at 1.54 M frames). w15-plain-seed2 is left out: it was stopped at 0.51 M frames,
+# before any target. The plot shows the three recipes at 300, 500 and 800; the table has every run. After the
+# table, E(W) of every variant once more against newdefault's 2-worker runs (--baseline newdefault): what a
+# variant at W workers gives next to the plain recipe at 2. Run from the repository root.
 B=runs/baseline
 S=runs/scaling
 RUNS=(
@@ -31,8 +31,8 @@ RUNS=(
   --run w8-sil1-seed2=$S/w8-sil1-seed2
   --run w2-sil1lr5.8e-4-seed2=$S/w2-sil1-lr5.8e-4-seed2
   --run w2-sil1lr5.8e-4-seed3=$S/w2-sil1-lr5.8e-4-seed3
-  --run w2-default-seed1=$B/lag-w15/w2-plain --run w2-default-seed2=$B/reference-6M
-  --run w2-default-seed3=runs/reference --run w4-default-seed1=$S/w4-sil1-seed1
+  --run w2-default-seed2=$S/w2-sil1-lr5.8e-4-seed2 --run w2-default-seed3=$S/w2-sil1-lr5.8e-4-seed3
+  --run w4-default-seed1=$S/w4-sil1-seed1
   --run w8-default-seed1=$S/w8-sil1-seed1 --run w8-default-seed2=$S/w8-sil1-seed2
   --run w16-default-seed1=$S/w16-sil1-seed1 --run w16-default-seed2=$S/w16-sil1-seed2
 )

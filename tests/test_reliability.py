@@ -146,10 +146,14 @@ def test_resume_continues_where_the_signal_stopped_it(tmp_path):
     saved = json.loads((split / "config.json").read_text())
     assert saved["config"]["total_frames"] == 4000 and saved["resumes"][0]["frames"] == step
     # The linear lr picks up at the checkpoint's frame, not at the start: at every logged frame f of both
-    # parts it is lr * (1 - f / 4000), as in one uninterrupted run.
+    # parts it is lr * (1 - f / 4000), as in one uninterrupted run. lr is the default at 2 workers, with
+    # self-imitation on: 1e-3 / sqrt(3).
     logged = scalars(split, "charts/learning_rate")
     assert any(f > step for f, _ in logged)
-    assert cfg.lr == 1e-3 and all(value == pytest.approx(1e-3 * (1 - f / 4000), rel=1e-6) for f, value in logged)
+    lr = 1e-3 / 3**0.5
+    assert cfg.lr == pytest.approx(lr) and all(
+        value == pytest.approx(lr * (1 - f / 4000), rel=1e-6) for f, value in logged
+    )
 
     # Tensorboard sees one curve: the points the first part logged past its checkpoint are purged.
     fps = scalars(split, "charts/fps")

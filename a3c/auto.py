@@ -17,7 +17,8 @@ BASE_LR_DDQN = 1e-4
 # Self-imitation for W workers. At 16, with 15 gradients of lag, --sil-coef 1 was the one recipe measured to
 # reach a moving average of 800 (the plain one stalled under 500). At 2, at lr 1e-3, it removed the falls but
 # reached 800 0.7-1.3 M frames later than the plain recipe with the guard; at the lr 4 workers run with,
-# 1e-3/sqrt(3), it removed them and reached 800 sooner (runs/EXPERIMENTS.md, "--sil-coef", "the 4-worker lr").
+# 1e-3/sqrt(3), it removed them and reached 800 and scored about as the plain recipe did (runs/EXPERIMENTS.md,
+# "--sil-coef", "the 4-worker lr").
 # So it is on at every worker count, at the weight measured at 16, and with it the lr never rises above 4
 # workers' (SIL_LAG_FLOOR gradients of lag).
 SIL_COEF = 1.0

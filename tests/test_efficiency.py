@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
-from a3c.tools.efficiency import drop_after, efficiency, frames_to, main, run_row
+from a3c.tools.efficiency import drop_after, efficiency, frames_to, main, run_row, score
 
 
 def test_frames_to_a_target_needs_a_full_window():
@@ -39,6 +39,23 @@ def test_efficiency_compares_mean_frames_with_two_workers():
     # 2 workers: 1.1 M on average; 16 workers: 1.375 M; E(16) = 1.1 / 1.375 = 0.8. W=8 never got there.
     assert table[16] == (pytest.approx(0.8), 2, 2) and table[2] == (1.0, 2, 2) and 8 not in table
     assert table[4] == (pytest.approx(2.0), 1, 2)  # from the one seed that reached it, and says so
+
+
+def test_the_score_is_the_final_evaluation_or_else_the_latest_one_with_its_frames(tmp_path):
+    """eval.json is the run's final score; without it the evaluation at the most frames (eval-<X>M.json, X
+    compared as a number, so 10.5 M comes after 6.00 M and 2.87 M) stands in, and says where it was taken."""
+
+    def evaluation(name, mean, std):
+        (tmp_path / name).write_text(json.dumps({"mean": mean, "std": std}))
+
+    assert score(tmp_path) is None
+    evaluation("eval-2.87M.json", 841.94, 99.31)
+    evaluation("eval-10.5M.json", 880.44, 81.68)
+    evaluation("eval-6.00M.json", 700.0, 1.0)
+    evaluation("eval-notes.json", 1.0, 1.0)  # not an evaluation at a frame count
+    assert score(tmp_path) == "880.4 ± 81.7 at 10.5 M"
+    evaluation("eval.json", 861.84, 89.26)
+    assert score(tmp_path) == "861.8 ± 89.3"
 
 
 def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsys):

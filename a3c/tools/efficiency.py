@@ -4,8 +4,9 @@
 
 Run folders are named w<W>-<variant>-seed<S>. For each run: the frames at which a full window's moving average
 first reached each target, the largest fall of the moving average below its running best once it had first
-reached --drop-after (the collapse measure: "never more than 150 below its best"), and its final score if an
-a3c.evaluate JSON (eval.json) sits in the folder. Then, per variant and target, the data efficiency
+reached --drop-after (the collapse measure: "never more than 150 below its best"), and its score if an
+a3c.evaluate JSON sits in the folder: eval.json (the run's final one), or else the latest eval-<X>M.json, an
+evaluation at X M frames, shown with its X. Then, per variant and target, the data efficiency
 E(W) = (frames 2 workers need, mean over their seeds) / (frames W workers need, mean over their seeds).
 
 A run started with --init-from is charged what its starting network cost: the frames recorded in its
@@ -26,6 +27,7 @@ import numpy as np
 from a3c.tools.plot import episode_curve, moving_average
 
 NAME = re.compile(r"^w(\d+)-(.+)-seed(\d+)$")
+EVAL_AT = re.compile(r"eval-(\d+(?:\.\d+)?)M\.json")  # an evaluation at X M frames, mid-budget or at the end
 
 
 def frames_to(frames: np.ndarray, returns: np.ndarray, window: int, target: float) -> int | None:
@@ -77,11 +79,22 @@ def run_row(run_dir: Path, targets: list[float], window: int, level: float, name
         "final_ma": float(moving_average(returns, window)[-1]),
         "score": None,
     }
-    evaluation = run_dir / "eval.json"
-    if evaluation.exists():
-        ev = json.loads(evaluation.read_text())
-        row["score"] = f"{ev['mean']:.1f} ± {ev['std']:.1f}"
+    row["score"] = score(run_dir)
     return row
+
+
+def score(run_dir: Path) -> str | None:
+    """The run's evaluation as 'mean ± std': eval.json's, or the latest eval-<X>M.json's followed by 'at X M'."""
+    final = run_dir / "eval.json"
+    if final.exists():
+        ev = json.loads(final.read_text())
+        return f"{ev['mean']:.1f} ± {ev['std']:.1f}"
+    at = [(float(m.group(1)), p) for p in run_dir.glob("eval-*M.json") if (m := EVAL_AT.fullmatch(p.name))]
+    if not at:
+        return None
+    millions, path = max(at)
+    ev = json.loads(path.read_text())
+    return f"{ev['mean']:.1f} ± {ev['std']:.1f} at {millions:g} M"
 
 
 def mean_frames(rows: list[dict], variant: str, target: str) -> dict:

@@ -132,9 +132,9 @@ class WorkerLink:
         self.world, self.rank = world, rank
         self.inbox, self.outbox = GradientMessage(n_params), ParamsMessage(n_params)
         self.sending = MPI.REQUEST_NULL
-        # which parameters the outbox's payload holds, as rank 0 names them (Master.reply): rank 0's step may
-        # have written them there already, and then the reply sends them without copying them again
-        self.holds: object = None
+        # the version of the parameters the outbox's payload holds (None: never filled): rank 0's step may have
+        # written them there already, and then the reply sends them without copying them again
+        self.holds: int | None = None
 
     def listen(self) -> MPI.Request:
         return self.world.Irecv(self.inbox.buf, source=self.rank, tag=TAG_GRAD)
@@ -143,8 +143,8 @@ class WorkerLink:
         self, version: int, command: int, params: np.ndarray, poll: float, give_up=None, lr=0.0, frames=0, held=None
     ):
         """Send `params`, tagged with their version, the run's frames and the current lr, once the previous send
-        is done with the buffer. `held` names these parameters: if the outbox already holds them, they are not
-        copied again."""
+        is done with the buffer. `held` is their version: if the outbox already holds it, they are not copied
+        again."""
         wait(self.sending, poll, give_up=give_up)
         self.outbox.ints[[P_VERSION, P_COMMAND, P_FRAMES]] = version, command, frames
         self.outbox.header[P_LR] = lr

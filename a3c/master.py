@@ -55,9 +55,6 @@ class Master(Modes):
         self.link_grads = [torch.from_numpy(link.inbox.payload) for link in self.links]
         # where a step may write the new trainable weights for the worker it answers (Modes.update)
         self.link_outs = [torch.from_numpy(link.outbox.payload)[self.frozen :] for link in self.links]
-        # bumped whenever the weights change other than by a step (a rollback), so that an outbox filled
-        # before it is never taken for current
-        self.epoch = 0
         self.mean_grad = torch.from_numpy(self.grads)  # sync mode's average
         self.drift = torch.empty_like(self.flat) if cfg.delay_compensation else None  # --delay-compensation's
         self.on_message = {"async": self.on_async, "sync": self.on_sync, "merge": self.on_merge}[cfg.mode]
@@ -106,10 +103,10 @@ class Master(Modes):
         with self.phases("reply"):
             link = self.links[i]
             c = self.counters
-            held = (c.updates, self.epoch)
+            # the version names the weights: a rollback changes them outside a step, and moves the version on
             link.reply(
                 c.updates, command, self.params, self.cfg.poll_interval, self.past_deadline, self.current_lr(), c.frames,
-                held,
+                held=c.updates,
             )  # fmt: skip
 
     def current_lr(self) -> float:
@@ -152,7 +149,6 @@ class Master(Modes):
             self.guard.cannot_roll_back()
             return
         self.guard.rolled_back()
-        self.epoch += 1
         # The version moves on, never back: workers' lag stays meaningful, and gradients computed on the
         # collapsed parameters are recognisable by their older version.
         self.counters.updates += 1

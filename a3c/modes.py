@@ -46,7 +46,7 @@ class Modes:
             if self.conv_before is None:
                 into = self.writable_outbox(answering)
                 if self.optimizer.step(out=self.link_outs[into]) if into is not None else self.optimizer.step():
-                    self.links[into].holds = (self.counters.updates + 1, self.epoch)
+                    self.links[into].holds = self.counters.updates + 1
             else:  # --conv-lr-scale: the optimizer's own step, shortened where it lands on the conv layers
                 conv = self.flat[: self.conv_before.numel()]
                 self.conv_before.copy_(conv)
@@ -57,11 +57,11 @@ class Modes:
     def writable_outbox(self, i: int | None) -> int | None:
         """i, if the step may write worker i's next parameters into its outbox: the optimizer can (the compiled
         RMSprop), no send is still reading the buffer, and the frozen weights a step leaves alone are already
-        there (the outbox was filled since the last rollback)."""
+        there (they never change in a run, a rollback restoring the same values, so one full copy is enough)."""
         if i is None or not getattr(self.optimizer, "compiled", False):
             return None
         link = self.links[i]
-        if self.frozen and (link.holds is None or link.holds[1] != self.epoch):
+        if self.frozen and link.holds is None:
             return None
         return i if comm.wait(link.sending, self.cfg.poll_interval, give_up=self.past_deadline) else None
 

@@ -87,12 +87,9 @@ class RMSpropTF(KeepsOptions, torch.optim.Optimizer):
                 if p.grad is None:
                     continue
                 grad, square_avg = p.grad, self.square_avg(p)
-                clipped = None
-                if self.compiled and out is not None and clip <= 0:
-                    clipped = fused.rmsprop(p, square_avg, grad, lr, alpha, eps, clip, out=out)
-                    wrote = clipped is not None
-                elif self.compiled:
-                    clipped = fused.rmsprop(p, square_avg, grad, lr, alpha, eps, clip)
+                into = out if clip <= 0 else None  # a bounded step has no compiled pass with out
+                clipped = fused.rmsprop(p, square_avg, grad, lr, alpha, eps, clip, out=into) if self.compiled else None
+                wrote = into is not None and clipped is not None
                 if clipped is None:
                     scratch = self.scratch.get(p)
                     if scratch is None:

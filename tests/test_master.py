@@ -155,7 +155,7 @@ def test_each_worker_is_sent_the_current_weights_whether_the_step_wrote_them_or_
         m.apply(i, m.lag(i))
         assert not np.array_equal(m.params, before)  # it stepped
         assert np.array_equal(m.links[i].outbox.payload, m.params) == fusing  # written by the step, or not yet
-        assert (m.links[i].holds == (m.counters.updates, m.epoch)) == fusing  # so the reply need not copy them
+        assert (m.links[i].holds == m.counters.updates) == fusing  # so the reply need not copy them
         reply_carries_the_weights(i)
     m.roll_back(0.0)
     assert np.array_equal(m.params, best)
@@ -163,6 +163,23 @@ def test_each_worker_is_sent_the_current_weights_whether_the_step_wrote_them_or_
     gradient(m, 1, [1.0])
     m.apply(1, m.lag(1))
     reply_carries_the_weights(1)
+    m.monitor.close()
+
+
+def test_a_frozen_torso_never_sent_is_copied_before_the_step_writes_only_the_rest(tmp_path):
+    """With --freeze the step writes only the weights after the torso into the outbox. An outbox that has never
+    been filled (its torso still the NaN it starts as) must get the whole copy from the reply instead."""
+    source = master(tmp_path / "source", seed=5)
+    assert source.save("last.pt")
+    source.monitor.close()
+    world = RecordingRanks()
+    init = str(tmp_path / "source" / "checkpoints" / "last.pt")
+    cfg = Config(run_dir=str(tmp_path / "run"), lr=1e-3, freeze="conv", init_from=init).validate()
+    m = Master(cfg, world, tmp_path / "run", StopRequest())
+    gradient(m, 0, [0.5, -1.0])
+    m.apply(0, 0)  # before any reply to worker 1
+    m.reply(0, comm.CMD_TRAIN)
+    assert np.array_equal(world.sent[-1][1][comm.PARAMS_HEADER :], m.params)
     m.monitor.close()
 
 

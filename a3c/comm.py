@@ -11,7 +11,8 @@ is non-finite and rank 0 rejects it; rank 0 also checks every message's length, 
 reapplied either.
 
 Waiting uses Test plus a short sleep. A blocking Recv under this Open MPI spins a whole core while it waits,
-which on a machine with one worker per core steals time from the workers.
+which on a machine with one worker per core steals time from the workers. Rank 0, which waits most, sleeps
+on a doorbell its workers ring instead, where they share its host (a3c/doorbell.py).
 """
 
 from __future__ import annotations
@@ -178,17 +179,24 @@ def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None, gi
     return True
 
 
-def wait_any(requests: list[MPI.Request], poll: float, timeout: float, status: MPI.Status, give_up=None) -> int | None:
+def wait_any(
+    requests: list[MPI.Request], poll: float, timeout: float, status: MPI.Status, give_up=None, waiter=None, sends=()
+) -> int | None:
     """Index of a completed request, or None after `timeout` seconds, when all requests are null, or as soon
-    as give_up() is true."""
+    as give_up() is true. `waiter` (a3c/doorbell.py) sleeps between tests, knowing whether any of `sends` is
+    still in flight; without one, a plain sleep of `poll`."""
     deadline = time.monotonic() + timeout
     while True:
         index, done = MPI.Request.Testany(requests, status)
         if done:
             return None if index == MPI.UNDEFINED else index
-        if time.monotonic() >= deadline or (give_up is not None and give_up()):
+        now = time.monotonic()
+        if now >= deadline or (give_up is not None and give_up()):
             return None
-        time.sleep(poll)
+        if waiter is None:
+            time.sleep(poll)
+        else:
+            waiter.sleep(deadline - now, poll, sending=bool(sends) and not MPI.Request.Testall(list(sends)))
 
 
 def completed(requests: list[MPI.Request]) -> list[tuple[int, MPI.Status]]:

@@ -274,6 +274,10 @@ class Config:
     # Processes
     poll_interval: float = 0.001
     """seconds a rank sleeps between polls while it waits for a message, so waiting costs no core"""
+    wake: Literal["doorbell", "poll"] = "doorbell"
+    """how rank 0 waits for the next message. doorbell: each worker on rank 0's host writes a byte to a pipe
+    before it sends, and rank 0 sleeps until one comes (a job spanning hosts polls); poll: rank 0 tests every
+    --poll-interval, as the workers do"""
 
     def validate(self) -> Config:
         """Raise ConfigError naming the first option whose value makes no sense (the rules: a3c/checks.py)."""
@@ -308,6 +312,7 @@ class Config:
 RENAMED = {"total_steps": "total_frames"}
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config)}
 PREDATED = {
+    "wake": "poll",
     "delay_compensation": 0.0,
     "activation": "relu",
     "norm": "none",

@@ -23,6 +23,7 @@ import envs
 from a3c import checkpoint, comm
 from a3c.config import Config
 from a3c.counters import TAGS, Counters, PhaseClock
+from a3c.doorbell import Poller
 from a3c.guard import BEST, ROLL_BACK, Guard
 from a3c.model import build_model, flatten_parameters, frozen_size, num_parameters, torso_size
 from a3c.modes import Modes
@@ -33,8 +34,11 @@ from a3c.trust import KLScale
 
 
 class Master(Modes):
-    def __init__(self, cfg: Config, world: MPI.Comm, run_dir: Path, stop: StopRequest, resume: dict | None = None):
+    def __init__(
+        self, cfg: Config, world: MPI.Comm, run_dir: Path, stop: StopRequest, resume: dict | None = None, waiter=None
+    ):
         self.cfg, self.world, self.run_dir, self.stop = cfg, world, run_dir, stop
+        self.waiter = waiter or Poller()  # how the loop sleeps between messages (a3c/doorbell.py)
         self.ckpt_dir = run_dir / "checkpoints"
         self.obs_shape, self.n_actions = envs.spaces(cfg)
         torch.manual_seed(cfg.seed)
@@ -164,6 +168,7 @@ class Master(Modes):
     def admit(self, i: int, status: MPI.Status) -> bool:
         """Check worker i's message; False (and the worker told to stop) if the run is ending."""
         link = self.links[i]
+        self.waiter.taken()
         with self.phases("check"):
             link.check(status)
         if link.failed():
@@ -286,7 +291,8 @@ class Master(Modes):
                 break
             # a stop signal cuts the wait short: under mpirun's SIGTERM, last.pt has a quarter second
             give_up = None if self.stopping else self.stop.requested
-            i = comm.wait_any(receiving, poll, timeout=0.5, status=status, give_up=give_up)
+            sends = [link.sending for link in self.links]
+            i = comm.wait_any(receiving, poll, 0.5, status, give_up=give_up, waiter=self.waiter, sends=sends)
             if i is not None:
                 t0, c0 = time.perf_counter(), time.process_time()
                 with self.phases("handler"):
@@ -326,6 +332,10 @@ class Master(Modes):
             "master_ms_per_gradient": 1000 * self.busy / gradients,
             "master_cpu_ms_per_gradient": 1000 * self.busy_cpu / gradients,
             "master_cpu_ms_per_gradient_by_phase": self.phase_breakdown(gradients),
+            # handling and waiting both: what rank 0 costs a core per gradient
+            "master_cpu_ms_per_gradient_all": 1000 * (time.process_time() - self.cpu_start) / gradients,
+            "master_wakeups_per_gradient": self.waiter.wakeups / gradients,
+            "wake": self.waiter.name,  # poll where --wake doorbell could not be used (a job spanning hosts)
             "lag_mean": self.lag_sum / gradients,
             "lag_max": self.lag_max,
             "params_sha256": checkpoint.params_digest(self.params),

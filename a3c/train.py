@@ -15,7 +15,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 # SDL would otherwise install its own SIGINT/SIGTERM handlers over ours when pygame starts a display.
 os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
 
-from a3c import auto, config, exit_with, rundir
+from a3c import auto, config, doorbell, exit_with, rundir
 from a3c.config import ConfigError
 from a3c.shutdown import EXIT_BAD_INPUT, EXIT_CHECKPOINT_FAILED, EXIT_WORKER_FAILED, StopRequest
 
@@ -161,23 +161,28 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config.Config.from_dict(data)
 
     configure_rank()
+    bell = doorbell.connect(world, cfg.wake == "doorbell", hosts)
     if world.rank != 0:
         from a3c.worker_loop import run_worker
 
-        return run_worker(cfg, world, stop, start_frame)
+        return run_worker(cfg, world, stop, start_frame, bell=bell)
 
     from pathlib import Path
 
     from a3c.master import Master
 
     run_dir = Path(cfg.run_dir)
-    master = Master(cfg, world, run_dir, stop, resume=state)
+    master = Master(cfg, world, run_dir, stop, resume=state, waiter=bell)
     if state is not None:
         said = ", ".join(f"{k} {v['was']} -> {v['now']}" for k, v in changes.items()) or "no option changed"
         print(f"a3c: resuming {run_dir} at frame {start_frame:,} ({said})", flush=True)
         master.monitor.note("resume", f"resumed at frame {start_frame}: {said}", start_frame)
     print(f"a3c: {world.size - 1} workers, run dir {run_dir}", flush=True)
-    summary = master.run()
+    try:
+        summary = master.run()
+    finally:
+        if bell is not None:
+            bell.close()
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(
         f"done: {summary['frames']:,} frames in {summary['wall_seconds']:.0f} s "

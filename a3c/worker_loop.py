@@ -34,8 +34,9 @@ def injected_faults(rank: int) -> dict[str, int]:
     return faults
 
 
-def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int = 0) -> int:
-    """Roll out and send gradients until rank 0 says stop; returns the process exit code."""
+def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int = 0, bell=None) -> int:
+    """Roll out and send gradients until rank 0 says stop; returns the process exit code. `bell`: rank 0's
+    doorbell (a3c/doorbell.py's Ring), rung before every message."""
     torch.set_num_threads(1)
     if cfg.algo == "ddqn":
         from a3c.dqn_worker import QWorker
@@ -87,6 +88,8 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
                 worker.grad_msg.payload[::7] = np.nan
         # Post the receive first so rank 0's reply never waits for us.
         recv = world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS)
+        if bell is not None:
+            bell.ring()
         if not comm.wait(world.Isend(worker.grad_msg.buf, dest=0, tag=comm.TAG_GRAD), poll, give_up=give_up):
             return stop.exit_code()
         if not comm.wait(recv, poll, give_up=give_up):

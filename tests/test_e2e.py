@@ -42,6 +42,8 @@ def test_train_then_evaluate(mpirun, tmp_path):
     phases = summary["master_cpu_ms_per_gradient_by_phase"]
     assert {"check", "step", "account", "reply", "handler", "checkpoint last.pt", "wait"} <= set(phases)
     assert min(phases.values()) >= 0 and phases["step"] > 0
+    assert summary["wake"] == "doorbell"  # every rank on this host
+    assert summary["master_cpu_ms_per_gradient_all"] >= summary["master_cpu_ms_per_gradient"]
 
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 0})
     events.Reload()
@@ -68,6 +70,20 @@ def test_train_then_evaluate(mpirun, tmp_path):
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0, result.stderr
     assert (run_dir / "curve.png").stat().st_size > 0 and out.with_suffix(".png").stat().st_size > 0
+
+
+def test_on_the_doorbell_rank_0_wakes_a_few_times_a_gradient_where_polling_wakes_tens(mpirun, tmp_path):
+    wakeups = {}
+    for wake in ("doorbell", "poll"):
+        run_dir = tmp_path / wake
+        args = f"--total-frames 2400 --run-dir {run_dir} --seed 3 --wake {wake}".split()
+        result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
+        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert summary["wake"] == wake and summary["gradients"] > 10
+        wakeups[wake] = summary["master_wakeups_per_gradient"]
+    # Polling wakes every 1 ms through a rollout of tens of ms; the doorbell once per message plus its transit.
+    assert wakeups["doorbell"] < wakeups["poll"] / 4, wakeups
 
 
 def test_existing_run_dir_is_not_overwritten(mpirun, tmp_path):

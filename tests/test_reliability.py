@@ -184,11 +184,12 @@ def test_self_imitation_memories_survive_an_orderly_stop_and_are_used_once(tmp_p
     assert second.wait() == 0, second.output[-3000:]
     for rank in (1, 2):
         assert f"rank {rank}: self-imitation memory restored from the stop at frame" in second.output
-    # ... so only the restored memories can give the frames before then a self-imitation term. One log point's
-    # term can still be 0 (seen once on a loaded machine): a batch in which the critic values every drawn step
-    # above its return imitates nothing. Without the memories, every point before then would be 0.
+    # ... so only the restored memories can give the frames before then a self-imitation term. Without them,
+    # every point before then would be exactly 0. With them, a point can still be 0: a batch in which the
+    # critic values every drawn step above its return imitates nothing, and on a loaded machine a 0.5 s log
+    # point holds one or two gradients, so half the points were 0 in two runs beside a training job.
     resumed = [v for f, v in scalars(run_dir, "losses/sil_loss") if step < f < step + 1800]
-    assert len(resumed) >= 2 and sum(v > 0 for v in resumed) >= len(resumed) - 1, resumed
+    assert sum(v > 0 for v in resumed) >= 2, resumed
     assert not list((run_dir / "checkpoints").glob("*sil-rank*"))
 
 

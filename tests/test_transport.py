@@ -75,6 +75,7 @@ def test_a_run_and_its_resume_travel_over_tcp_only(tmp_path):
     pairs = set(re.findall(r"Using tcp btl for send to \[\[\d+,\d+\],(\d+)\]", first.output))
     assert pairs == {"0", "1", "2"}, first.output[-3000:]
     assert "Using sm btl" not in first.output
+    assert done["wake"] == "doorbell"  # rank 0 slept between messages, and its sends still went out over TCP
     # The kernel's: the ranks' TCP sockets carried the messages. The last sample misses at most the final
     # round, so most of them, not all, must have been seen.
     assert received > 0.7 * message_bytes(done["gradients"], n_params), (received, done["gradients"])

@@ -29,7 +29,8 @@ MAX_TRIES = 6
 def mean_kl(old_logits: torch.Tensor, new_logits: torch.Tensor, policy: str = "categorical") -> float:
     """mean over states of KL(old || new): what the policy acting now would lose by acting as the new one."""
     old, new = policy_distribution(old_logits, policy), policy_distribution(new_logits, policy)
-    return float(torch.distributions.kl_divergence(old, new).mean())
+    # never below 0: in float32, two policies a tiny step apart can give -1e-9 (seen at the lr's floor)
+    return max(float(torch.distributions.kl_divergence(old, new).mean()), 0.0)
 
 
 def rmsprop_step(square_avg, grad, lr, alpha, eps, clip, avg_out, step_out) -> torch.Tensor:

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch.distributions import Categorical, kl_divergence
 
 from a3c.config import Config, ConfigError
 from a3c.model import build_model, flatten_parameters, num_parameters
@@ -224,3 +225,15 @@ def test_a_worker_with_only_a_target_predicts_and_sends_the_gradient_as_it_is(mo
     stats = target.gradient(data)
     assert stats.kl_predicted > 0 and stats.kl_scale == 1.0
     assert np.array_equal(target.grad_msg.payload, plain.grad_msg.payload)
+
+
+def test_the_kl_of_two_policies_a_rounding_apart_is_never_negative():
+    # Summed in float32, KL(p || q) of two nearly equal policies can round below 0; a KL is at least 0.
+    torch.manual_seed(0)
+    logits = torch.randn(512, 5)
+    nudged = logits + 1e-7 * torch.randn(512, 5)
+    raw = [float(kl_divergence(Categorical(logits=a), Categorical(logits=b)).mean())
+           for a, b in ((logits, nudged), (nudged, logits))]  # fmt: skip
+    kls = [mean_kl(logits, nudged), mean_kl(nudged, logits), mean_kl(logits, logits)]
+    assert min(raw) < 0  # the rounding this guards against happens here
+    assert all(kl >= 0 for kl in kls) and kls[2] == 0.0, (raw, kls)

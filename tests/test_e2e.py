@@ -154,9 +154,14 @@ def test_workers_bound_each_step_with_the_lr_rank_0_tags_its_parameters_with(mpi
     events.Reload()
     predicted = [e.value for e in events.Scalars("losses/kl_predicted")]
     scale = [e.value for e in events.Scalars("losses/kl_scale")]
-    # (at the lr's floor, late on, a step can move a float32 policy by exactly 0)
+    assert [e.step for e in events.Scalars("losses/kl_scale")] == [
+        e.step for e in events.Scalars("losses/kl_predicted")
+    ]
+    # Late on, --kl-target has brought the lr so low that a step can move a float32 policy by exactly 0: such a
+    # step meets even this limit and is not scaled. Every log point whose steps moved it measurably was scaled.
     assert predicted and predicted[0] > 0 and all(0 <= kl < 1 for kl in predicted)
-    assert all(0 < s < 1 for s in scale)
+    assert scale[0] < 1 and all(0 < s <= 1 for s in scale)
+    assert all(s < 1 for s, kl in zip(scale, predicted) if kl > 1e-9), list(zip(scale, predicted))
     assert all(e.value >= kl for e, kl in zip(events.Scalars("losses/kl_predicted_max"), predicted))
     # --kl-target: at a target no step meets, rank 0's factor on the lr only falls, and the lr logged with it
     factor = [e.value for e in events.Scalars("optimizer/kl_lr_scale")]

@@ -35,6 +35,8 @@ RUNS=(
   --run w4-default-seed1=$S/w4-sil1-seed1
   --run w8-default-seed1=$S/w8-sil1-seed1 --run w8-default-seed2=$S/w8-sil1-seed2
   --run w16-default-seed1=$S/w16-sil1-seed1 --run w16-default-seed2=$S/w16-sil1-seed2
+  --run w16-sil1lr4e-4-seed1=$S/w16-sil1-lr4e-4-seed1 --run w16-sil1lr4e-4-seed2=$S/w16-sil1-lr4e-4-seed2
+  --run w16-sil1lr3.3e-4-seed1=$S/w16-sil1-lr3.3e-4-seed1
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \

@@ -196,7 +196,7 @@ def wait_any(
         if waiter is None:
             time.sleep(poll)
         else:
-            waiter.sleep(deadline - now, poll, sending=bool(sends) and not MPI.Request.Testall(list(sends)))
+            waiter.sleep(deadline - now, poll, lambda: bool(sends) and not MPI.Request.Testall(list(sends)))
 
 
 def completed(requests: list[MPI.Request]) -> list[tuple[int, MPI.Status]]:

@@ -34,10 +34,10 @@ class Poller:
     def __init__(self):
         self.wakeups = 0
 
-    def taken(self, n: int = 1) -> None:
+    def taken(self) -> None:
         pass
 
-    def sleep(self, limit: float, poll: float, sending: bool = False) -> None:
+    def sleep(self, limit: float, poll: float, sending=None) -> None:
         self.wakeups += 1
         time.sleep(poll)
 
@@ -79,18 +79,19 @@ class Doorbell(Poller):
         if self.pending and time.monotonic() - self._since > STALE_AFTER:
             self.pending = 0
 
-    def taken(self, n: int = 1) -> None:
-        """n messages were taken from the workers."""
+    def taken(self) -> None:
+        """A message was taken from the workers."""
         self._drain()
-        self.pending = max(self.pending - n, 0)
+        self.pending = max(self.pending - 1, 0)
         self._since = time.monotonic()
 
-    def sleep(self, limit: float, poll: float, sending: bool = False) -> None:
+    def sleep(self, limit: float, poll: float, sending=None) -> None:
         """Wait for the next message: until a byte or a signal arrives or `limit` seconds pass, or a plain
-        `poll` sleep while a message is in transit or one of rank 0's sends (`sending`) is in flight."""
+        `poll` sleep while a message is in transit or `sending()` says one of rank 0's sends is in flight
+        (asked only when no message is in transit)."""
         self._drain()
         self.wakeups += 1
-        if self.pending or sending:
+        if self.pending or (sending is not None and sending()):
             time.sleep(poll)
         elif limit > 0:
             select.select([self.fd, self._signal_r], [], [], limit)

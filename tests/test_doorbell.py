@@ -82,7 +82,7 @@ def test_three_rings_keep_it_polling_until_three_messages_are_taken(pipe):
 def test_a_send_in_flight_makes_it_poll(pipe):
     bell, _ = pipe
     t0 = time.monotonic()
-    bell.sleep(LONG, poll=0.001, sending=True)
+    bell.sleep(LONG, poll=0.001, sending=lambda: True)
     assert time.monotonic() - t0 < LONG / 2 and bell.pending == 0
 
 

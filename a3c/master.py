@@ -7,7 +7,8 @@ their average as one update (A2C). The modes are message handlers, in a3c/modes.
 
 The optimizer (a3c/optim.py) sees one flat tensor that is the parameter buffer itself, and its gradient is a
 view of the receive buffer the worker's message landed in: no per-parameter loop and no copy. What to do with
-each new moving average of returns is the guard's decision (a3c/guard.py); the counters are a3c/counters.py.
+each new moving average of returns is the guard's decision (a3c/guard.py); the counters are a3c/counters.py,
+and what it logs and summarises is a3c/report.py.
 """
 
 from __future__ import annotations
@@ -22,18 +23,19 @@ from mpi4py import MPI
 import envs
 from a3c import checkpoint, comm
 from a3c.config import Config
-from a3c.counters import TAGS, Counters, PhaseClock
+from a3c.counters import Counters, PhaseClock
 from a3c.doorbell import Poller
 from a3c.guard import BEST, ROLL_BACK, Guard
 from a3c.model import build_model, flatten_parameters, frozen_size, num_parameters, torso_size
 from a3c.modes import Modes
 from a3c.monitor import Monitor
 from a3c.optim import learning_rate, make_optimizer
+from a3c.report import Reporting
 from a3c.shutdown import StopRequest
 from a3c.trust import KLScale
 
 
-class Master(Modes):
+class Master(Modes, Reporting):
     def __init__(
         self, cfg: Config, world: MPI.Comm, run_dir: Path, stop: StopRequest, resume: dict | None = None, waiter=None
     ):
@@ -235,29 +237,12 @@ class Master(Modes):
 
         Returns False if the final checkpoint could not be written.
         """
-        cfg, c = self.cfg, self.counters
         saved = self.stop_saved if self.stopping else True
-        if not self.stopping and (final or now - self.last_checkpoint >= cfg.checkpoint_interval):
+        if not self.stopping and (final or now - self.last_checkpoint >= self.cfg.checkpoint_interval):
             saved = self.save("last.pt")
             self.last_checkpoint = now
         if final or self.monitor.due(now):
-            with self.phases("log"):
-                cpu, wall = time.process_time(), time.monotonic()
-                cpu0, wall0, busy0, updates0 = self.marks
-                clipped, self.optimizer.clipped = self.optimizer.clipped, 0
-                extra = {tag: getattr(c, name) for name, tag in TAGS.items()}
-                extra.update({
-                    "perf/master_cpu": (cpu - cpu0) / max(wall - wall0, 1e-9),
-                    "perf/master_busy": (self.busy - busy0) / max(wall - wall0, 1e-9),
-                    "health/rollbacks": self.guard.rollbacks,
-                    # elements whose step --update-clip bounded, per update, as a fraction of the network
-                    "optimizer/update_clipped": clipped / max(c.updates - updates0, 1) / self.trainable.numel(),
-                })  # fmt: skip
-                self.marks = (cpu, wall, self.busy, c.updates)
-                extra["optimizer/kl_lr_scale"] = self.kl_scale.scale
-                extra["optimizer/critic_warmup"] = float(c.frames < cfg.critic_warmup)
-                lr = self.current_lr()
-                self.monitor.log(c.frames, c.updates, c.episodes, lr, extra, self.guard.best_return)
+            self.log_point()
         return saved
 
     def run(self) -> dict:
@@ -306,43 +291,3 @@ class Master(Modes):
         saved = self.periodic(time.monotonic(), final=True)
         self.monitor.close()
         return self.summary(wall, start_digest, saved)
-
-    def phase_breakdown(self, gradients: int) -> dict[str, float]:
-        """Rank 0's CPU ms per gradient in each phase; "wait" is the rest of its CPU time, spent polling for
-        messages, so the parts add up to its whole CPU time over the segment."""
-        parts = dict(sorted(self.phases.seconds.items()))
-        parts["wait"] = time.process_time() - self.cpu_start - sum(parts.values())
-        return {name: 1000 * seconds / gradients for name, seconds in parts.items()}
-
-    def summary(self, wall: float, start_digest: str, saved: bool) -> dict:
-        c, gradients = self.counters, max(self.gradients, 1)
-        # frames/s from the first gradient's arrival to the last one's: neither the workers' start-up nor the
-        # wait for them after the budget is in it, nor the first gradient's frames, made before the clock starts
-        first_time, first_frame = self.first_gradient or (self.segment_start, self.start_frame)
-        return {
-            **c.state(),
-            "start_frame": self.start_frame,
-            "start_params_sha256": start_digest,
-            "wall_seconds": wall,
-            "trained_seconds": c.trained_seconds + wall,
-            "fps": (c.frames - first_frame) / max(self.last_frame_time - first_time, 1e-9),
-            "master_cpu_share": (time.process_time() - self.cpu_start) / wall,
-            "master_busy_share": self.busy / wall,
-            "gradients": self.gradients,
-            "master_ms_per_gradient": 1000 * self.busy / gradients,
-            "master_cpu_ms_per_gradient": 1000 * self.busy_cpu / gradients,
-            "master_cpu_ms_per_gradient_by_phase": self.phase_breakdown(gradients),
-            # handling and waiting both: what rank 0 costs a core per gradient
-            "master_cpu_ms_per_gradient_all": 1000 * (time.process_time() - self.cpu_start) / gradients,
-            "master_wakeups_per_gradient": self.waiter.wakeups / gradients,
-            "wake": self.waiter.name,  # poll where --wake doorbell could not be used (a job spanning hosts)
-            "lag_mean": self.lag_sum / gradients,
-            "lag_max": self.lag_max,
-            "params_sha256": checkpoint.params_digest(self.params),
-            "rollbacks": self.guard.rollbacks,
-            "final_checkpoint_written": saved,
-            "stopped_early": self.stopping,
-            "worker_failed": self.failed,
-            "best_return": self.guard.best_return,
-            "mean_return": self.monitor.mean_return(),
-        }

@@ -7,8 +7,10 @@ Two messages, both one flat float32 buffer sent with the buffer (uppercase) call
 
 Integer header fields are stored as int32 bit patterns in the float32 buffer (`.view(np.int32)`), so the
 parameter version stays exact past float32's 2**24. Buffers start filled with NaN, so a payload nobody wrote
-is non-finite and rank 0 rejects it; rank 0 also checks every message's length, so a stale payload cannot be
-reapplied either.
+is non-finite and is never applied. The sender checks the bytes it is about to send and marks a non-finite
+gradient in the header, so rank 0, the one serial part, counts and drops it without reading the payload a
+second time (the check is a pass over every parameter). Rank 0 checks every message's length, so a stale
+payload cannot be reapplied either.
 
 Waiting uses Test plus a short sleep. A blocking Recv under this Open MPI spins a whole core while it waits,
 which on a machine with one worker per core steals time from the workers. Rank 0, which waits most, sleeps
@@ -54,9 +56,10 @@ GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 P_VERSION, P_COMMAND, P_FRAMES, P_LR = 0, 1, 2, 3
 PARAMS_HEADER = 4
 CMD_TRAIN, CMD_STOP = 0, 1
-# G_STATUS: a gradient; a worker whose env keeps failing (no gradient; it waits to be told to stop); or frames
-# and episodes with no gradient yet (a --algo ddqn worker whose replay memory is still filling)
-STATUS_OK, STATUS_FAILED, STATUS_NO_GRADIENT = 0, 1, 2
+# G_STATUS: a gradient; a worker whose env keeps failing (no gradient; it waits to be told to stop); frames
+# and episodes with no gradient yet (a --algo ddqn worker whose replay memory is still filling); or a gradient
+# its sender found non-finite (counted and dropped by rank 0)
+STATUS_OK, STATUS_FAILED, STATUS_NO_GRADIENT, STATUS_NON_FINITE = 0, 1, 2, 3
 
 # After a stop, how long rank 0 waits for the workers to report in before it leaves them. A worker waits
 # STOP_GRACE + WORKER_EXTRA for rank 0's word, so that an answer sent at the end of rank 0's grace still lands.
@@ -115,6 +118,16 @@ class GradientMessage(Message):
             self.header[G_EP_RETURN + i] = ret
             self.ints[G_EP_LEN + i] = length
 
+    def has_gradient(self) -> bool:
+        """The message holds a gradient, finite or not (see WorkerLink.finite)."""
+        return int(self.ints[G_STATUS]) in (STATUS_OK, STATUS_NON_FINITE)
+
+    def seal(self) -> None:
+        """Mark a gradient with any non-finite element STATUS_NON_FINITE, just before it is sent."""
+        # Workers clip to max_grad_norm, so the squared norm cannot overflow unless something is non-finite.
+        if int(self.ints[G_STATUS]) == STATUS_OK and not np.isfinite(np.dot(self.payload, self.payload)):
+            self.ints[G_STATUS] = STATUS_NON_FINITE
+
     def episodes(self) -> list[tuple[float, int]]:
         n = int(self.ints[G_EPISODES])
         return [(float(self.header[G_EP_RETURN + i]), int(self.ints[G_EP_LEN + i])) for i in range(n)]
@@ -167,7 +180,11 @@ class WorkerLink:
         return int(self.inbox.ints[G_STATUS]) == STATUS_FAILED
 
     def carries_gradient(self) -> bool:
-        return int(self.inbox.ints[G_STATUS]) == STATUS_OK
+        return self.inbox.has_gradient()
+
+    def finite(self) -> bool:
+        """Its sender found every element of the gradient finite (GradientMessage.seal)."""
+        return int(self.inbox.ints[G_STATUS]) != STATUS_NON_FINITE
 
 
 def wait(request: MPI.Request, poll: float, status: MPI.Status | None = None, give_up=None) -> bool:

@@ -129,7 +129,7 @@ class Master(Modes, Reporting):
             if self.first_gradient is None:
                 self.first_gradient = (self.last_frame_time, c.frames)
             c.env_restarts += int(msg.ints[comm.G_ENV_RESTARTS])
-            if int(msg.ints[comm.G_STATUS]) == comm.STATUS_OK:  # a filling replay memory has nothing to report
+            if msg.has_gradient():  # a filling replay memory has nothing to report
                 self.monitor.record_update(msg.header[comm.G_STATS], lag)
                 self.kl_scale.update(float(msg.header[comm.G_KL_PREDICTED]), self.guard.best_return)
             for ret, length in msg.episodes():

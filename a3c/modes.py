@@ -10,7 +10,6 @@ links to the workers and the views of their gradients, the counters, and sync mo
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from mpi4py import MPI
 
@@ -27,12 +26,8 @@ class Modes:
         return False
 
     def finite(self, i: int) -> bool:
-        """A non-finite gradient is counted and never applied."""
-        # Workers clip to max_grad_norm, so the squared norm cannot overflow unless something is non-finite.
-        grad = self.links[i].inbox.payload
-        with self.phases("check"):
-            ok = bool(np.isfinite(np.dot(grad, grad)))
-        if ok:
+        """A non-finite gradient (its sender checked, comm.GradientMessage.seal) is counted and never applied."""
+        if self.links[i].finite():
             return True
         self.counters.rejected_gradients += 1
         return False

@@ -86,6 +86,7 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
             )
             if faults.get("nan_gradient") == rollouts:
                 worker.grad_msg.payload[::7] = np.nan
+            worker.grad_msg.seal()
         # Post the receive first so rank 0's reply never waits for us.
         recv = world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS)
         if bell is not None:

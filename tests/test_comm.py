@@ -38,3 +38,29 @@ def test_the_header_statistics_are_the_monitors_tags_in_order():
     stats = dict(zip(UPDATE_TAGS, msg.header[comm.G_STATS].tolist(), strict=True))
     assert stats["losses/value_loss"] == 2.0 and stats["losses/grad_norm"] == 40.0
     assert stats["model/dormant_units"] == 0.25 and stats["losses/entropy_coef"] == np.float32(0.02)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_the_sender_marks_a_gradient_with_one_non_finite_element_and_only_that(bad):
+    """rank 0 drops what the sender marked, without reading the payload: one bad element among 10 must be
+    enough to mark it, a finite one (however large under the clip) must not be, and a message that carries no
+    gradient keeps its own status."""
+    msg = comm.GradientMessage(10)
+    msg.payload[:] = 40.0
+    msg.write_header(0, 20, 80, 0.0, 0.0, 0.0, 40.0)
+    msg.seal()
+    assert int(msg.ints[comm.G_STATUS]) == comm.STATUS_OK
+    msg.payload[7] = bad
+    msg.seal()
+    assert int(msg.ints[comm.G_STATUS]) == comm.STATUS_NON_FINITE and msg.has_gradient()
+    filling = comm.GradientMessage(10)  # payload never written: NaN, as every buffer starts
+    filling.write_header(0, 20, 80, 0.0, 0.0, 0.0, 0.0, status=comm.STATUS_NO_GRADIENT)
+    filling.seal()
+    assert int(filling.ints[comm.G_STATUS]) == comm.STATUS_NO_GRADIENT and not filling.has_gradient()
+
+
+def test_a_payload_nobody_wrote_is_marked():
+    msg = comm.GradientMessage(10)
+    msg.write_header(0, 20, 80, 0.0, 0.0, 0.0, 0.0)
+    msg.seal()
+    assert int(msg.ints[comm.G_STATUS]) == comm.STATUS_NON_FINITE

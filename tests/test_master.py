@@ -38,6 +38,7 @@ def gradient(m: Master, i: int, values, version=None) -> None:
     link.inbox.payload[:] = np.resize(np.asarray(values, np.float32), link.inbox.payload.size)
     link.inbox.ints[comm.G_VERSION] = m.counters.updates if version is None else version
     link.inbox.ints[comm.G_STATUS] = comm.STATUS_OK
+    link.inbox.seal()  # as the worker does before it sends
 
 
 class RecordingRanks(ThreeRanks):
@@ -89,6 +90,18 @@ def test_sync_mode_steps_once_on_the_mean_of_the_usable_gradients(tmp_path):
     m.apply_round([0, 1])
     assert m.counters.updates == 2 and m.counters.rejected_gradients == 1
     assert m.mean_grad[:2].tolist() == [5.0, 6.0]
+    m.monitor.close()
+
+
+def test_a_gradient_its_sender_marked_non_finite_is_counted_and_never_applied(tmp_path):
+    m = master(tmp_path)
+    before = m.params.copy()
+    gradient(m, 0, [np.nan, 1.0])
+    m.apply(0, lag=0)
+    assert np.array_equal(before, m.params) and (m.counters.updates, m.counters.rejected_gradients) == (0, 1)
+    gradient(m, 0, [0.5, 1.0])
+    m.apply(0, lag=0)
+    assert m.counters.updates == 1 and np.isfinite(m.params).all()
     m.monitor.close()
 
 
@@ -247,7 +260,7 @@ def test_rank0s_cpu_per_gradient_is_broken_down_into_parts_that_add_up(tmp_path)
         m.account(m.links[0].inbox, lag=0)
     m.save("last.pt")
     parts = m.phase_breakdown(gradients=3)
-    assert {"check", "step", "account", "checkpoint last.pt", "wait"} <= set(parts)
+    assert {"step", "account", "checkpoint last.pt", "wait"} <= set(parts)
     assert all(v >= 0 for v in parts.values())
     total = 1000 * (time.process_time() - m.cpu_start) / 3
     assert sum(parts.values()) == pytest.approx(total, rel=0.05)

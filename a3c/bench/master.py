@@ -3,9 +3,9 @@
     mpirun -n 2 python -m mpi4py -m a3c.bench.master --gradients 3000
 
 Rank 0 is the real `Master` with the default network and optimizer; the other ranks replay one fixed, finite
-gradient as fast as rank 0 takes them. Rank 0 prints one JSON line: its busy time per gradient (receive, check,
-optimizer step, copy and send back the parameters), the same in CPU time, and the parts of it timed alone
-in-process. Its inverse is the most gradients per second rank 0 can apply, whatever the worker count.
+gradient as fast as rank 0 takes them. Rank 0 prints one JSON line: its busy time per gradient (receive,
+check the length and the sender's finite mark, optimizer step, copy and send back the parameters), the same in
+CPU time, and the parts of it timed alone in-process. Its inverse is the most gradients per second rank 0 can apply, whatever the worker count.
 """
 
 from __future__ import annotations
@@ -25,11 +25,12 @@ def parts(master, repeats: int = 200) -> dict:
     """Milliseconds of each step of one apply, timed alone on rank 0's real buffers."""
     import torch
 
-    from a3c import fused
+    from a3c import comm, fused
     from a3c.optim import RMSpropTF
 
     link, grad_t = master.links[0], master.link_grads[0]
     link.inbox.payload[:] = 1e-6
+    link.inbox.ints[comm.G_STATUS] = comm.STATUS_OK
     timings: dict = {"compiled_step": fused.native() is not None}
     # the same step with torch's vector operations (what runs without a C compiler), and with torch's own
     # RMSprop.step, which also allocates a new sqrt tensor every step; each on a copy of the parameters
@@ -39,7 +40,7 @@ def parts(master, repeats: int = 200) -> dict:
     theirs = torch.optim.RMSprop([torch_param], lr=1e-9, alpha=cfg.rmsprop_alpha, eps=cfg.optim_eps)
     ops_param.grad = torch_param.grad = grad_t
     steps = {
-        "check_ms": lambda: master.finite(0),
+        "sender_check_ms": link.inbox.seal,  # the finite test, which the worker makes before it sends
         "optimizer_step_ms": lambda: master.update(grad_t, 1e-9),  # tiny lr: weights stay put
         "copy_params_ms": lambda: link.outbox.payload.__setitem__(slice(None), master.params),
         "torch_ops_step_ms": ops.step,
@@ -67,6 +68,7 @@ def synthetic_worker(world, n_params: int, poll: float) -> None:
     comm.wait(world.Irecv(params.buf, source=0, tag=comm.TAG_PARAMS), poll)
     while params.ints[comm.P_COMMAND] != comm.CMD_STOP:
         grad.write_header(int(params.ints[comm.P_VERSION]), 20, 80, 0.0, 0.0, 0.0, 1.0)
+        grad.seal()
         recv = world.Irecv(params.buf, source=0, tag=comm.TAG_PARAMS)
         comm.wait(world.Isend(grad.buf, dest=0, tag=comm.TAG_GRAD), poll)
         comm.wait(recv, poll)

@@ -140,11 +140,11 @@ def main(argv=None) -> int:
     capacity, saturation = saturation_point(rank0["ms_per_gradient"], per_worker)
     print(
         f"\nrank 0 alone ({rank0['parameters']:,} parameters): {rank0['ms_per_gradient']:.2f} ms per gradient "
-        f"({rank0['cpu_ms_per_gradient']:.2f} ms CPU; check {rank0['check_ms']:.2f}, optimizer step "
+        f"({rank0['cpu_ms_per_gradient']:.2f} ms CPU; optimizer step "
         f"{rank0['optimizer_step_ms']:.2f} {'compiled' if rank0.get('compiled_step') else 'with torch ops'} "
         f"(torch's RMSprop.step: {rank0['torch_optimizer_step_ms']:.2f}), parameter copy {rank0['copy_params_ms']:.2f})"
-        f" = {capacity:,.0f} "
-        f"gradients/s\none worker sends {per_worker:.1f} gradients/s, so rank 0 saturates at about "
+        f" = {capacity:,.0f} gradients/s; the finite test, made by each worker before it sends, "
+        f"{rank0['sender_check_ms']:.2f} ms\none worker sends {per_worker:.1f} gradients/s, so rank 0 saturates at about "
         f"{saturation:,.0f} workers of this machine's speed",
         flush=True,
     )

@@ -74,6 +74,8 @@ def measure(
         segments, n, _ = worker.collect()
         t1 = time.perf_counter()
         worker.gradient(segments)
+        worker.grad_msg.ints[comm.G_STATUS] = comm.STATUS_OK
+        worker.grad_msg.seal()  # the finite test each worker makes before it sends (worker_loop)
         t2 = time.perf_counter()
         frames, collect_time, grad_time = frames + n, collect_time + t1 - t0, grad_time + t2 - t1
         rollouts += 1

@@ -36,6 +36,7 @@ RUNS=(
   --run w8-default-seed1=$S/w8-sil1-seed1 --run w8-default-seed2=$S/w8-sil1-seed2
   --run w16-default-seed1=$S/w16-sil1-seed1 --run w16-default-seed2=$S/w16-sil1-seed2
   --run w16-sil1lr4e-4-seed1=$S/w16-sil1-lr4e-4-seed1 --run w16-sil1lr4e-4-seed2=$S/w16-sil1-lr4e-4-seed2
+  --run w16-sil1synclr2.3e-3-seed1=$S/w16-sync-lr2.3e-3-seed1
   --run w16-sil1lr3.3e-4-seed1=$S/w16-sil1-lr3.3e-4-seed1
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)

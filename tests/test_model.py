@@ -227,10 +227,13 @@ def test_compiled_rmsprop_step_is_the_float32_formula_exactly_and_torch_to_one_u
     assert float(mine_opt.state[mine]["step"]) == 3
 
 
-def test_the_compiled_step_into_an_outbox_is_the_step_and_then_a_copy_bit_for_bit():
+@pytest.mark.parametrize("offset", [0, 1, 2, 3])
+def test_the_compiled_step_into_an_outbox_is_the_step_and_then_a_copy_bit_for_bit(offset):
     """fused.rmsprop(out=...) writes each new weight to `out` as well, in the same pass: the weights, the square
-    average and `out` must be exactly what the plain compiled step and a copy give. A bounded step (clip > 0)
-    is not offered it, and leaves `out` alone."""
+    average and `out` must be exactly what the plain compiled step and a copy give, and what numpy's float32
+    gives for the formula, wherever `out` starts (x86 writes it four at a time from its first 16-byte boundary,
+    one at a time before it and after the last whole four). A bounded step (clip > 0) is not offered it, and
+    leaves `out` alone."""
     from a3c import fused
 
     if fused.native() is None:
@@ -240,10 +243,13 @@ def test_the_compiled_step_into_an_outbox_is_the_step_and_then_a_copy_bit_for_bi
     w, grad = torch.randn(n, generator=g), torch.randn(n, generator=g) * 3
     start = w.clone()
     w_plain, s_plain, s_into = w.clone(), torch.full((n,), 0.5), torch.full((n,), 0.5)
-    out = torch.full((n,), float("nan"))
+    out = torch.full((n + 4,), float("nan"))[offset : offset + n]
     assert fused.rmsprop(w_plain, s_plain, grad, 1e-3, 0.99, 1e-5) == 0
     assert fused.rmsprop(w, s_into, grad, 1e-3, 0.99, 1e-5, out=out) == 0
     assert torch.equal(w, w_plain) and torch.equal(out, w_plain) and torch.equal(s_into, s_plain)
+    gn, f32 = grad.numpy(), np.float32
+    s_np = f32(0.5) * f32(0.99) + f32(1 - 0.99) * gn * gn
+    assert np.array_equal(out.numpy(), start.numpy() + f32(-1e-3) * gn / (np.sqrt(s_np) + f32(1e-5)))
     assert (w != start).float().mean() > 0.99  # the step moved (nearly) every weight
     untouched = torch.full((n,), float("nan"))
     assert fused.rmsprop(w, s_into, grad, 1e-3, 0.99, 1e-5, clip=0.1, out=untouched) is None

@@ -1,33 +1,5 @@
 #!/bin/bash
 # Rank 0 testing every gradient for non-finite elements itself (commit 02469b7) against the worker testing
-# the bytes it sends and marking them (f29ece0), in real 2-worker training on the idle 2-core machine,
-# alternating five times in one run of this script. Each line: the commit, then summary.json's fps, rank 0's
-# CPU per gradient in all and in its phases, and its share of a core.
+# the bytes it sends and marking them (f29ece0), side by side in real 2-worker training:
 #   bash runs/baseline/rank0-sender-check/measure.sh > runs/baseline/rank0-sender-check/measure.txt   (from the repository root)
-set -euo pipefail
-frames=${FRAMES:-30000}
-root=$(pwd)
-tmp=$(mktemp -d)
-trap 'for c in 02469b7 f29ece0; do git -C "$root" worktree remove --force "$tmp/$c" 2>/dev/null || true; done; rm -rf "$tmp"' EXIT
-for commit in 02469b7 f29ece0; do
-    git worktree add --detach --quiet "$tmp/$commit" "$commit"
-    ln -s "$root/.venv" "$tmp/$commit/.venv"
-done
-for round in 1 2 3 4 5; do
-    for commit in 02469b7 f29ece0; do
-        (cd "$tmp/$commit" && PYTHONPATH="$tmp/$commit" ./mpirun.sh -n 3 --run-dir "$tmp/runs/$round-$commit" \
-            --total-frames "$frames" --collapse-drop 0 --seed 5 > "$tmp/$round-$commit.log" 2>&1)
-        "$root/.venv/bin/python" - "$tmp/runs/$round-$commit/summary.json" "$round" "$commit" <<'PY'
-import json, sys
-s = json.load(open(sys.argv[1]))
-phases = {k: round(v, 3) for k, v in s["master_cpu_ms_per_gradient_by_phase"].items()}
-print(json.dumps({
-    "round": int(sys.argv[2]), "commit": sys.argv[3], "gradients": s["gradients"], "fps": round(s["fps"], 1),
-    "rejected": s["rejected_gradients"],
-    "cpu_ms_per_gradient_all": round(s["master_cpu_ms_per_gradient_all"], 3),
-    "cpu_ms_per_gradient_handling": round(s["master_cpu_ms_per_gradient"], 3),
-    "cpu_share": round(s["master_cpu_share"], 4), "phases": phases,
-}))
-PY
-    done
-done
+exec bash runs/baseline/rank0_side_by_side.sh 02469b7 f29ece0

@@ -1,8 +1,7 @@
 """Rank 0's fused RMSprop step writing the reply's weights with ordinary stores (a3c/fused.c's loop before it
 used them) against SSE streaming stores for that one output, which skip reading its cache lines before writing
-them. Both
-variants are compiled here with fused.py's flags and timed alternately in this process; then their outputs are
-compared bit for bit.
+them. Both variants are compiled here with fused.py's flags and timed alternately in this process; then their
+outputs are compared bit for bit.
 
     .venv/bin/python runs/baseline/rank0-streamed-store/bench.py > runs/baseline/rank0-streamed-store/bench.txt
 """

@@ -231,9 +231,8 @@ def test_compiled_rmsprop_step_is_the_float32_formula_exactly_and_torch_to_one_u
 def test_the_compiled_step_into_an_outbox_is_the_step_and_then_a_copy_bit_for_bit(offset):
     """fused.rmsprop(out=...) writes each new weight to `out` as well, in the same pass: the weights, the square
     average and `out` must be exactly what the plain compiled step and a copy give, and what numpy's float32
-    gives for the formula, wherever `out` starts (x86 writes it four at a time from its first 16-byte boundary,
-    one at a time before it and after the last whole four). A bounded step (clip > 0) is not offered it, and
-    leaves `out` alone."""
+    gives for the formula, wherever `out` starts (a vectorised loop may treat an unaligned start apart). A
+    bounded step (clip > 0) is not offered it, and leaves `out` alone."""
     from a3c import fused
 
     if fused.native() is None:

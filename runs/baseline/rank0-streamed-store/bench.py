@@ -1,6 +1,6 @@
-"""Rank 0's fused RMSprop step writing the reply's weights with ordinary stores (a3c/fused.c's loop before it
-used them) against SSE streaming stores for that one output, which skip reading its cache lines before writing
-them. Both variants are compiled here with fused.py's flags and timed alternately in this process; then their
+"""Rank 0's fused RMSprop step writing the reply's weights with ordinary stores (a3c/fused.c's loop) against
+SSE streaming stores for that one output, which skip reading its cache lines before writing them (tried in
+commit 5f21e26 and dropped: no gain in real training, measure.txt beside this). Both variants are compiled here with fused.py's flags and timed alternately in this process; then their
 outputs are compared bit for bit.
 
     .venv/bin/python runs/baseline/rank0-streamed-store/bench.py > runs/baseline/rank0-streamed-store/bench.txt

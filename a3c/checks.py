@@ -13,7 +13,7 @@ A3C_ONLY = (
     "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
     "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip",
     "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale", "sil_coef", "sil_batch",
-    "sil_capacity", "sil_value_coef", "sil_priority",
+    "sil_capacity", "sil_value_coef", "sil_priority", "gradient_at",
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
@@ -104,7 +104,7 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"--seed must be >= 0, got {cfg.seed}")
     if cfg.max_lag < 0:
         raise ConfigError(f"--max-lag must be >= 0 (0 keeps every gradient), got {cfg.max_lag}")
-    for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0)):
+    for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0), ("gradient_at", "acting")):
         if cfg.mode != "async" and getattr(cfg, name) != off:
             raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {cfg.mode}")
     check_algo_options(cfg)

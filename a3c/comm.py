@@ -47,8 +47,9 @@ G_ANCHOR_WEIGHT = G_INTS + 9  # the weight the KL had in the rollout's loss (los
 # gradient was then scaled by (0 and 1 without it)
 G_KL_PREDICTED, G_KL_SCALE = G_INTS + 10, G_INTS + 11
 G_SIL_LOSS, G_SIL_SHARE = G_INTS + 12, G_INTS + 13  # --sil-coef's loss, and its share of steps imitated
-G_STATS = slice(G_POLICY_LOSS, G_SIL_SHARE + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
-G_EP_RETURN = G_INTS + 14
+G_IMPORTANCE = G_INTS + 14  # --gradient-at latest: the rollout's mean truncated importance ratio (1 without)
+G_STATS = slice(G_POLICY_LOSS, G_IMPORTANCE + 1)  # the rollout's statistics, in monitor.UPDATE_TAGS' order
+G_EP_RETURN = G_INTS + 15
 GRAD_HEADER = G_EP_RETURN + MAX_EPISODES
 
 # Params header: int32 slots (the last one the run's frame count, which --critic-warmup reads), then the lr
@@ -60,6 +61,9 @@ CMD_TRAIN, CMD_STOP = 0, 1
 # and episodes with no gradient yet (a --algo ddqn worker whose replay memory is still filling); or a gradient
 # its sender found non-finite (counted and dropped by rank 0)
 STATUS_OK, STATUS_FAILED, STATUS_NO_GRADIENT, STATUS_NON_FINITE = 0, 1, 2, 3
+# --gradient-at latest: a header with no payload, asking for the current parameters before the gradient is
+# computed (rank 0 answers it as it answers a gradient, and counts nothing)
+STATUS_REQUEST = 4
 
 # After a stop, how long rank 0 waits for the workers to report in before it leaves them. A worker waits
 # STOP_GRACE + WORKER_EXTRA for rank 0's word, so that an answer sent at the end of rank 0's grace still lands.
@@ -100,6 +104,7 @@ class GradientMessage(Message):
         kl_scale=1.0,
         sil_loss=0.0,
         sil_share=0.0,
+        importance=1.0,
         episodes=(),
         env_restarts=0,
         status=STATUS_OK,
@@ -111,7 +116,7 @@ class GradientMessage(Message):
         self.ints[[G_STATUS, G_ENV_RESTARTS]] = status, env_restarts
         stats = (
             policy_loss, value_loss, entropy, grad_norm, adv_rms, loss_scale, dormant, entropy_coef, anchor_kl,
-            anchor_weight, kl_predicted, kl_scale, sil_loss, sil_share,
+            anchor_weight, kl_predicted, kl_scale, sil_loss, sil_share, importance,
         )  # fmt: skip
         self.header[G_STATS] = stats
         for i, (ret, length) in enumerate(episodes):
@@ -121,6 +126,12 @@ class GradientMessage(Message):
     def has_gradient(self) -> bool:
         """The message holds a gradient, finite or not (see WorkerLink.finite)."""
         return int(self.ints[G_STATUS]) in (STATUS_OK, STATUS_NON_FINITE)
+
+    def request(self) -> list:
+        """This buffer's header as a request for the current parameters (STATUS_REQUEST), ready to send: no
+        payload, so asking costs rank 0 no copy of a gradient."""
+        self.ints[G_STATUS] = STATUS_REQUEST
+        return [self.header, MPI.FLOAT]
 
     def seal(self) -> None:
         """Mark a gradient with any non-finite element STATUS_NON_FINITE, just before it is sent."""
@@ -172,8 +183,14 @@ class WorkerLink:
         return int(self.inbox.ints[G_VERSION])
 
     def check(self, status: MPI.Status) -> None:
+        if self.requested() and received_floats(status) == GRAD_HEADER:
+            return
         if received_floats(status) != len(self.inbox.buf):
             raise RuntimeError(f"rank {self.rank} sent {received_floats(status)} floats, not {len(self.inbox.buf)}")
+
+    def requested(self) -> bool:
+        """The worker asks for the current parameters (--gradient-at latest); the inbox's payload is old."""
+        return int(self.inbox.ints[G_STATUS]) == STATUS_REQUEST
 
     def failed(self) -> bool:
         """The worker's env kept failing: its message carries no gradient."""

@@ -264,6 +264,14 @@ class Config:
     w_sent is applied as g + lambda * g * g * (w_now - w_sent), a first-order correction towards the gradient
     at the weights it is applied to; 0 = off"""
 
+    gradient_at: Literal["acting", "latest"] = "acting"
+    """async: acting computes each gradient at the weights its rollout was acted with, as A3C does, so it
+    reaches rank 0 about W - 1 updates after those weights; latest: after its rollout the worker asks rank 0
+    for the current weights and computes the gradient at them, the policy term weighted by the truncated
+    importance ratio min(1, pi_now(a|s) / pi_acted(a|s)) (IMPALA's rho-bar of 1), so the gradient itself is
+    late only by the updates applied during its backward pass, and the staleness moves to the data, where the
+    ratio corrects it (one more round trip per gradient)"""
+
     # Health
     collapse_drop: float = 300.0
     """reward-collapse guard: when the moving-average return of a full window falls this far below its best,
@@ -314,6 +322,7 @@ DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config)}
 PREDATED = {
     "wake": "poll",
     "delay_compensation": 0.0,
+    "gradient_at": "acting",
     "activation": "relu",
     "norm": "none",
     "torso": "shared",

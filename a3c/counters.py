@@ -33,6 +33,8 @@ class Counters:
     """--mode merge: gradients applied inside another one's step, averaged with it"""
     delay_compensated: int = 0
     """gradients corrected towards the current weights by --delay-compensation"""
+    parameter_requests: int = 0
+    """--gradient-at latest: requests for the current parameters answered (one per gradient)"""
     env_restarts: int = 0
     """worker envs rebuilt after an exception"""
     checkpoint_failures: int = 0
@@ -61,6 +63,7 @@ TAGS = {
     "lag_scaled": "policy/lag_scaled",
     "delay_compensated": "policy/delay_compensated",
     "merged_gradients": "policy/merged_gradients",
+    "parameter_requests": "policy/parameter_requests",
 }
 
 

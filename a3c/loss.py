@@ -34,6 +34,7 @@ def a3c_loss(
     policy="categorical",
     huber: float = 0.0,
     advantage_clip: float = 0.0,
+    weights=None,
 ):
     """Policy loss + value_coef * value loss - entropy_coef * entropy, each averaged over the rollout.
 
@@ -43,12 +44,15 @@ def a3c_loss(
     the policy head's output, read by model.policy_distribution. With `huber` > 0 the value term is, per step,
     e**2 for a scaled error |e| <= huber and 2 * huber * |e| - huber**2 beyond: the same curve and slope up to
     the threshold, a slope of 2 * huber after it. With `advantage_clip` > 0 the scaled advantage in the policy
-    term is clipped to [-advantage_clip, advantage_clip].
+    term is clipped to [-advantage_clip, advantage_clip]. `weights` (per step, no gradient through them)
+    multiply each step's policy term: --gradient-at latest's truncated importance ratios.
     """
     dist = policy_distribution(logits, policy)
     errors = returns - values
     advantages = errors.detach()
     log_prob = dist.log_prob(actions)
+    if weights is not None:
+        advantages = advantages * weights
     policy_loss = -(log_prob * advantages).mean()
     if advantage_clip:
         policy_term = -(log_prob * (advantages / scale).clamp(-advantage_clip, advantage_clip)).mean()

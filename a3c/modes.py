@@ -110,6 +110,11 @@ class Modes:
         receiving[i] = MPI.REQUEST_NULL
         if not self.admit(i, status):
             return
+        if self.links[i].requested():  # --gradient-at latest: the current parameters, before the gradient
+            self.counters.parameter_requests += 1
+            self.reply(i, comm.CMD_TRAIN)
+            receiving[i] = self.links[i].listen()
+            return
         lag = self.lag(i)
         self.apply(i, lag)
         self.account(self.links[i].inbox, lag)

@@ -29,6 +29,7 @@ UPDATE_TAGS = (
     "losses/kl_scale",
     "losses/sil_loss",
     "losses/sil_share",
+    "policy/importance_ratio",
 )
 # --algo ddqn's, in the order of a3c/dqn_worker.QStats (the header's first slots; the rest are unused)
 DDQN_TAGS = (
@@ -104,7 +105,8 @@ class Monitor:
             columns = np.array(self.updates, dtype=np.float64)
             tags = DDQN_TAGS if self.cfg.algo == "ddqn" else UPDATE_TAGS
             for tag, value in zip(tags, columns.mean(axis=0)):
-                w.add_scalar(tag, value, frame)
+                if tag != "policy/importance_ratio" or self.cfg.gradient_at == "latest":
+                    w.add_scalar(tag, value, frame)
             w.add_histogram("losses/grad_norm_hist", columns[:, 3], frame)
             if self.cfg.kl_limit or self.cfg.kl_target:
                 # a spike of one update is what the bound is for: the interval's mean would hide it

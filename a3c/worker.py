@@ -29,6 +29,7 @@ from a3c.model import (
     freeze_layers,
     hidden_layers,
     num_parameters,
+    policy_distribution,
     sample_action,
     units_fired,
 )
@@ -81,6 +82,7 @@ class Segment(NamedTuple):
     rewards: np.ndarray
     terminated: bool
     ended: bool
+    log_probs: np.ndarray | None = None  # --gradient-at latest: each action's log-probability when it was taken
 
 
 class Stats(NamedTuple):
@@ -100,6 +102,7 @@ class Stats(NamedTuple):
     kl_scale: float
     sil_loss: float
     sil_share: float  # of the self-imitation batch, the steps whose return beat the critic's value
+    importance: float  # --gradient-at latest: the mean truncated importance ratio (1 without)
 
 
 class Rollout:
@@ -181,6 +184,7 @@ class Rollout:
         space = self.env.action_space
         actions = np.empty((count, cfg.n_steps, *space.shape), dtype=np.int64 if space.shape == () else np.float32)
         rewards = np.empty((count, cfg.n_steps), dtype=np.float32)
+        behaviour = np.empty((count, cfg.n_steps), dtype=np.float32) if cfg.gradient_at == "latest" else None
         steps, terminated = [0] * count, [False] * count
         frames, episodes = 0, []
         running = list(range(count))
@@ -191,7 +195,10 @@ class Rollout:
                 logits, _ = self.model(torch.from_numpy(obs[running, t]))
                 action = sample_action(logits, cfg.policy)
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
-                action = (action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action).numpy()
+                action = action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action
+                if behaviour is not None:
+                    behaviour[running, t] = policy_distribution(logits, cfg.policy).log_prob(action).numpy()
+                action = action.numpy()
             ended = []
             for k, j in enumerate(running):
                 actions[j, t] = action[k]
@@ -221,8 +228,20 @@ class Rollout:
                 self.episode_steps[j] = 0
             n = steps[j]
             scaled = rewards[j, :n] * cfg.reward_scale
-            segments.append(Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running))
+            acted = None if behaviour is None else behaviour[j, :n]
+            segments.append(Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted))
         return segments, frames, episodes
+
+    def importance_weights(self, logits: torch.Tensor, actions: np.ndarray, acted: np.ndarray) -> torch.Tensor:
+        """min(1, pi_now(a|s) / pi_acted(a|s)) per step, with no gradient through it: the policy term's weights
+        when the gradient is computed at newer weights than the rollout was acted with (--gradient-at latest).
+        The ratio is truncated at 1, as IMPALA's rho-bar, so that an action the newer policy favours cannot
+        make its step larger than on-policy; the mean ratio goes to tensorboard as policy/importance_ratio."""
+        with torch.no_grad():
+            now = policy_distribution(logits, self.cfg.policy).log_prob(torch.from_numpy(actions))
+            ratio = torch.exp(now - torch.from_numpy(acted)).clamp(max=1.0)
+        self.last_ratio = float(ratio.mean())
+        return ratio
 
     def gradient(self, segments: list[Segment]) -> Stats:
         """Fill grad_msg.payload with the clipped gradient of the A3C loss over every segment's steps; return
@@ -250,6 +269,9 @@ class Rollout:
         floored = self.advantage_scale.update(advantages)
         scale = floored if cfg.advantage_norm == "running" else 1.0
         entropy_coef = self.entropy_weight.weight if self.entropy_weight else cfg.entropy_coef
+        weights = None
+        if cfg.gradient_at == "latest":
+            weights = self.importance_weights(step_logits, actions, np.concatenate([s.log_probs for s in segments]))
         loss, policy_loss, value_loss, entropy = a3c_loss(
             step_logits,
             step_values,
@@ -261,6 +283,7 @@ class Rollout:
             cfg.policy,
             cfg.value_huber,
             cfg.advantage_clip,
+            weights,
         )
         if self.entropy_weight:
             self.entropy_weight.update(float(entropy))
@@ -303,6 +326,7 @@ class Rollout:
             kl_scale,
             sil,
             sil_share,
+            self.last_ratio if weights is not None else 1.0,
         )
 
 

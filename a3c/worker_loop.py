@@ -34,6 +34,17 @@ def injected_faults(rank: int) -> dict[str, int]:
     return faults
 
 
+def ask_for_parameters(worker, world: MPI.Comm, poll: float, give_up, bell) -> bool:
+    """--gradient-at latest: a header-only request, answered with the current parameters (or a stop) in
+    params_msg; False if rank 0 went silent after a stop signal."""
+    recv = world.Irecv(worker.params_msg.buf, source=0, tag=comm.TAG_PARAMS)
+    if bell is not None:
+        bell.ring()
+    if not comm.wait(world.Isend(worker.grad_msg.request(), dest=0, tag=comm.TAG_GRAD), poll, give_up=give_up):
+        return False
+    return comm.wait(recv, poll, give_up=give_up)
+
+
 def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int = 0, bell=None) -> int:
     """Roll out and send gradients until rank 0 says stop; returns the process exit code. `bell`: rank 0's
     doorbell (a3c/doorbell.py's Ring), rung before every message."""
@@ -67,6 +78,13 @@ def run_worker(cfg: Config, world: MPI.Comm, stop: StopRequest, start_frame: int
             if faults.get("env_error") in (0, rollouts):
                 raise RuntimeError(f"injected env failure (A3C_FAULT) in rollout {rollouts}")
             segments, frames, episodes = worker.collect()
+            if cfg.gradient_at == "latest":
+                if not ask_for_parameters(worker, world, poll, give_up, bell):
+                    return stop.exit_code()
+                if worker.params_msg.ints[comm.P_COMMAND] == comm.CMD_STOP:
+                    break
+                version = int(worker.params_msg.ints[comm.P_VERSION])
+                worker.received(version)
             stats = worker.gradient(segments)
         except Exception:  # noqa: BLE001 - any env error; the traceback is printed, the env rebuilt
             failures += 1

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from mpi4py import MPI
 
 from a3c import comm
 
@@ -34,9 +35,12 @@ def test_the_header_statistics_are_the_monitors_tags_in_order():
     from a3c.monitor import UPDATE_TAGS
 
     msg = comm.GradientMessage(1)
-    msg.write_header(1, 1, 4, 0.5, 2.0, 1.3, 40.0, adv_rms=2.5, loss_scale=1.5, dormant=0.25, entropy_coef=0.02)
+    msg.write_header(
+        1, 1, 4, 0.5, 2.0, 1.3, 40.0, adv_rms=2.5, loss_scale=1.5, dormant=0.25, entropy_coef=0.02, importance=0.5
+    )
     stats = dict(zip(UPDATE_TAGS, msg.header[comm.G_STATS].tolist(), strict=True))
     assert stats["losses/value_loss"] == 2.0 and stats["losses/grad_norm"] == 40.0
+    assert stats["policy/importance_ratio"] == 0.5
     assert stats["model/dormant_units"] == 0.25 and stats["losses/entropy_coef"] == np.float32(0.02)
 
 
@@ -64,3 +68,32 @@ def test_a_payload_nobody_wrote_is_marked():
     msg.write_header(0, 20, 80, 0.0, 0.0, 0.0, 0.0)
     msg.seal()
     assert int(msg.ints[comm.G_STATUS]) == comm.STATUS_NON_FINITE
+
+
+class Counted:
+    """An MPI.Status stand-in that reports a message of `floats` float32 elements."""
+
+    def __init__(self, floats):
+        self.floats = floats
+
+    def Get_count(self, _datatype):
+        return self.floats
+
+
+def test_a_request_for_parameters_is_the_header_alone_and_only_a_request_may_be_that_short():
+    """--gradient-at latest asks with the header only, so rank 0 copies no payload for it; the same length
+    with any other status, or a request of any other length, is a malformed message."""
+    msg = comm.GradientMessage(10)
+    buf, datatype = msg.request()
+    assert datatype == MPI.FLOAT and len(buf) == comm.GRAD_HEADER and np.shares_memory(buf, msg.buf)
+    assert int(msg.ints[comm.G_STATUS]) == comm.STATUS_REQUEST and not msg.has_gradient()
+    link = comm.WorkerLink(None, 1, 10)
+    link.inbox.buf[: comm.GRAD_HEADER] = buf
+    assert link.requested()
+    link.check(Counted(comm.GRAD_HEADER))
+    with pytest.raises(RuntimeError, match="sent 3 floats"):
+        link.check(Counted(3))
+    link.inbox.ints[comm.G_STATUS] = comm.STATUS_OK
+    with pytest.raises(RuntimeError, match=f"sent {comm.GRAD_HEADER} floats"):
+        link.check(Counted(comm.GRAD_HEADER))
+    link.check(Counted(comm.GRAD_HEADER + 10))

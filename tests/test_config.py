@@ -67,6 +67,7 @@ def test_cli_sets_fields():
         (["--critic-torso-scale", "nan"], "--critic-torso-scale"),
         (["--critic-torso-scale", "0.5", "--torso", "separate"], "--critic-torso-scale"),
         (["--algo", "ddqn", "--critic-torso-scale", "0.5"], "--critic-torso-scale"),
+        (["--algo", "ddqn", "--gradient-at", "latest"], "--gradient-at"),
     ],
 )
 def test_nonsense_is_refused_naming_the_option(argv, option):
@@ -246,7 +247,10 @@ def test_options_renamed_since_keep_their_old_names():
 
 
 @pytest.mark.parametrize("mode", ["sync", "merge"])
-@pytest.mark.parametrize("option", [["--max-lag", "2"], ["--lag-scaling", "inverse"], ["--delay-compensation", "0.5"]])
+@pytest.mark.parametrize(
+    "option",
+    [["--max-lag", "2"], ["--lag-scaling", "inverse"], ["--delay-compensation", "0.5"], ["--gradient-at", "latest"]],
+)
 def test_the_async_only_options_are_refused_with_the_other_modes(mode, option):
     result = subprocess.run(
         [sys.executable, "-m", "a3c.rundir", "--mode", mode, *option], capture_output=True, text=True, check=False

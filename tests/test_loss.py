@@ -167,3 +167,43 @@ def test_entropy_weight_follows_the_gap_to_its_target():
     for _ in range(10_000):
         w.update(0.0)
     assert w.weight == 1.0
+
+
+def test_importance_weights_scale_each_steps_policy_term_and_nothing_else():
+    """--gradient-at latest: a step's policy term is multiplied by its weight; the value and entropy terms are
+    untouched. Two steps, both with advantage R - V = 1: weights (0.5, 1) give the policy loss
+    -(0.5 log p_0 + log p_1) / 2, and the logits' gradient of row 0 is half of the unweighted one (no entropy)."""
+    logits = torch.tensor([[0.0, 0.0], [1.0, -1.0]], dtype=torch.float64, requires_grad=True)
+    values = torch.tensor([0.5, -0.5], dtype=torch.float64, requires_grad=True)
+    actions, returns = torch.tensor([0, 1]), torch.tensor([1.5, 0.5], dtype=torch.float64)
+    weights = torch.tensor([0.5, 1.0], dtype=torch.float64)
+    _, policy_loss, value_loss, _ = a3c_loss(logits, values, actions, returns, 0.5, 0.0, weights=weights)
+    log_p1 = -math.log1p(math.e**2)
+    assert float(policy_loss) == pytest.approx((0.5 * math.log(2) - log_p1) / 2, rel=1e-12)
+    assert float(value_loss) == pytest.approx(1.0, rel=1e-12)
+
+    def row_grads(w):
+        x = logits.detach().clone().requires_grad_(True)
+        v = values.detach().clone().requires_grad_(True)
+        a3c_loss(x, v, actions, returns, 0.5, 0.0, weights=w)[0].backward()
+        return x.grad, v.grad
+
+    (weighted, weighted_v), (plain, plain_v) = row_grads(weights), row_grads(None)
+    assert torch.allclose(weighted[0], 0.5 * plain[0]) and torch.allclose(weighted[1], plain[1])
+    assert torch.equal(weighted_v, plain_v)  # the critic learns as before
+
+
+def test_the_importance_ratio_is_the_newer_policys_probability_over_the_acting_one_truncated_at_one():
+    """Acted with p(a) = 0.5 (uniform over two actions); the newer logits (log 3, 0) give p = (0.75, 0.25):
+    action 0's ratio 1.5 is truncated to 1, action 1's is 0.25 / 0.5 = 0.5."""
+    from types import SimpleNamespace
+
+    from a3c.worker import Rollout
+
+    worker = SimpleNamespace(cfg=SimpleNamespace(policy="categorical"))
+    logits = torch.tensor([[math.log(3.0), 0.0], [math.log(3.0), 0.0]])
+    acted = np.log(np.array([0.5, 0.5], np.float32))
+    ratio = Rollout.importance_weights(worker, logits, np.array([0, 1]), acted)
+    assert ratio.tolist() == pytest.approx([1.0, 0.5], rel=1e-6)
+    assert worker.last_ratio == pytest.approx(0.75, rel=1e-6)
+    assert not ratio.requires_grad

@@ -51,6 +51,9 @@ class RecordingRanks(ThreeRanks):
         self.sent.append((dest, buf.copy()))
         return MPI.REQUEST_NULL
 
+    def Irecv(self, buf, source, tag):
+        return MPI.REQUEST_NULL
+
 
 def test_the_linear_schedule_falls_to_zero_at_the_budget_and_stays_there():
     cfg = Config(lr=1e-3, total_frames=1000)
@@ -347,4 +350,44 @@ def test_a_message_without_a_gradient_counts_its_frames_and_episodes_and_steps_n
     c = m.counters
     assert (c.updates, c.rejected_gradients, c.frames, c.episodes) == (0, 0, 32, 2)
     assert np.array_equal(m.params, before) and not m.monitor.updates  # no statistics to log either
+    m.monitor.close()
+
+
+class Counted:
+    """An MPI.Status stand-in that reports a message of `floats` float32 elements."""
+
+    def __init__(self, floats):
+        self.floats = floats
+
+    def Get_count(self, _datatype):
+        return self.floats
+
+
+def test_a_request_for_parameters_is_answered_with_the_current_ones_and_counts_nothing_else(tmp_path):
+    """--gradient-at latest: worker 1 asks after its rollout, while worker 2's gradient moves the weights on.
+    The answer carries the weights as they are then, and their version, so the gradient computed at them
+    arrives with lag 0; the request steps nothing and adds no frames, gradients or lag to the statistics."""
+    world = RecordingRanks()
+    cfg = Config(run_dir=str(tmp_path), lr=1e-3, lr_schedule="constant", gradient_at="latest").validate()
+    m = Master(cfg, world, tmp_path, StopRequest())
+    receiving = [MPI.REQUEST_NULL] * 2
+
+    def rollout_gradient(i, version):
+        m.links[i].inbox.write_header(version, 20, 80, 0.0, 0.0, 0.0, 1.0)
+        gradient(m, i, [0.5, -1.0], version)
+
+    rollout_gradient(1, 0)
+    m.on_async(1, Counted(len(m.links[1].inbox.buf)), receiving)  # worker 2's gradient: version 1
+    asked = m.links[0].inbox
+    asked.buf[: comm.GRAD_HEADER] = comm.GradientMessage(0).request()[0]
+    before = m.params.copy()
+    m.on_async(0, Counted(comm.GRAD_HEADER), receiving)
+    dest, buf = world.sent[-1]
+    assert dest == 1 and np.array_equal(buf[comm.PARAMS_HEADER :], m.params) and np.array_equal(m.params, before)
+    assert buf[: comm.PARAMS_HEADER].view(np.int32)[comm.P_VERSION] == 1
+    c = m.counters
+    assert (c.updates, c.frames, c.parameter_requests, m.gradients) == (1, 80, 1, 1)
+    rollout_gradient(0, 1)  # computed at what the answer carried
+    m.on_async(0, Counted(len(m.links[0].inbox.buf)), receiving)
+    assert (c.updates, c.frames, m.gradients, m.lag_max) == (2, 160, 2, 0)
     m.monitor.close()

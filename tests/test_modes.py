@@ -62,3 +62,18 @@ def test_merge_mode_averages_the_gradients_that_wait_into_one_update(mpirun, tmp
     assert s["merged_gradients"] > 0 and s["rejected_gradients"] == 0
     assert s["updates"] + s["merged_gradients"] == s["gradients"]
     assert s["frames"] >= 1600
+
+
+def test_at_the_latest_weights_every_gradient_is_computed_after_a_request_answered_with_them(mpirun, tmp_path):
+    """--gradient-at latest: each worker asks for the current weights after its rollout and computes its
+    gradient at them, so rank 0 answers one request per gradient; the policy term's truncated importance
+    ratios are logged, each a mean of values in (0, 1]."""
+    run_dir = tmp_path / "latest"
+    s = train(mpirun, 5, run_dir, "--gradient-at", "latest")
+    assert s["parameter_requests"] == s["gradients"] == s["updates"] > 5
+    assert s["frames"] >= 1600 and s["rejected_gradients"] == 0
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    events.Reload()
+    ratios = [e.value for e in events.Scalars("policy/importance_ratio")]
+    assert ratios and all(0 < r <= 1 for r in ratios)
+    assert events.Scalars("policy/parameter_requests")[-1].value == s["parameter_requests"]

@@ -94,7 +94,8 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
     rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
     segments, frames, episodes = rollout.collect()
-    ((obs, actions, rewards, term, ended),) = segments
+    ((obs, actions, rewards, term, ended, acted),) = segments
+    assert acted is None  # only --gradient-at latest keeps the acting log-probabilities
     steps = 3 if ending != "running" else 5
     assert len(actions) == steps and term is terminated and ended is (ending != "running")
     assert frames == (5 if ending != "running" else 10)
@@ -168,3 +169,23 @@ def test_during_the_critic_warmup_a_worker_sends_only_the_critics_gradient(monke
                 assert torch.allclose(p.grad, q.grad, rtol=1e-5, atol=1e-7)
             else:
                 assert not p.grad.any()
+
+
+def test_at_the_latest_weights_the_rollout_keeps_each_actions_log_probability_and_unchanged_weights_give_ratio_one(
+    monkeypatch,
+):
+    """--gradient-at latest: the log-probability of each action as it was drawn is kept with the rollout, and
+    a gradient at the same weights weights every step by exactly 1, so it is the plain A3C gradient."""
+    rollout = scripted_rollout(monkeypatch, length=100, ending="running", gradient_at="latest")
+    plain = scripted_rollout(monkeypatch, length=100, ending="running")
+    plain.model.load_state_dict(rollout.model.state_dict())
+    segments, _, _ = rollout.collect()
+    (segment,) = segments
+    with torch.no_grad():
+        logits, _ = rollout.model(torch.from_numpy(segment.obs[:-1]))
+    expected = torch.log_softmax(logits, -1)[torch.arange(5), torch.from_numpy(segment.actions)]
+    np.testing.assert_allclose(segment.log_probs, expected.numpy(), rtol=1e-5)
+    stats = rollout.gradient(segments)
+    assert stats.importance == pytest.approx(1.0, abs=1e-6)
+    assert plain.gradient(segments)[:3] == pytest.approx(stats[:3], rel=1e-5)
+    np.testing.assert_allclose(rollout.grad_msg.payload, plain.grad_msg.payload, rtol=1e-4, atol=1e-7)

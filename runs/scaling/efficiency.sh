@@ -32,6 +32,7 @@ RUNS=(
   --run w2-sil1lr5.8e-4-seed2=$S/w2-sil1-lr5.8e-4-seed2
   --run w2-sil1lr5.8e-4-seed3=$S/w2-sil1-lr5.8e-4-seed3
   --run w2-default-seed2=$S/w2-sil1-lr5.8e-4-seed2 --run w2-default-seed3=$S/w2-sil1-lr5.8e-4-seed3
+  --run w2-default-seed4=$S/w2-default-seed4
   --run w4-default-seed1=$S/w4-sil1-seed1
   --run w8-default-seed1=$S/w8-sil1-seed1 --run w8-default-seed2=$S/w8-sil1-seed2
   --run w16-default-seed1=$S/w16-sil1-seed1 --run w16-default-seed2=$S/w16-sil1-seed2

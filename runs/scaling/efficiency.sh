@@ -41,6 +41,7 @@ RUNS=(
   --run w16-sil1lr3.3e-4-seed1=$S/w16-sil1-lr3.3e-4-seed1
   --run w16-latest-seed1=$S/w16-latest-seed1
   --run w16-latestlr5.8e-4-seed1=$S/w16-latest-lr5.8e-4-seed1
+  --run w16-latestlr5.8e-4-seed2=$S/w16-latest-lr5.8e-4-seed2
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \

@@ -70,7 +70,10 @@ def test_at_the_latest_weights_every_gradient_is_computed_after_a_request_answer
     ratios are logged, each a mean of values in (0, 1]."""
     run_dir = tmp_path / "latest"
     s = train(mpirun, 5, run_dir, "--gradient-at", "latest")
-    assert s["parameter_requests"] == s["gradients"] == s["updates"] > 5
+    assert s["gradients"] == s["updates"] > 5
+    # one request before every gradient; at the budget's end up to one per worker is answered whose gradient
+    # then arrives too late to be applied
+    assert s["gradients"] <= s["parameter_requests"] <= s["gradients"] + 4
     assert s["frames"] >= 1600 and s["rejected_gradients"] == 0
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
     events.Reload()

@@ -52,6 +52,14 @@ def sample_action(out: torch.Tensor, policy: str = "categorical") -> torch.Tenso
     return torch.multinomial(torch.softmax(out, -1), 1, True).squeeze(-1)
 
 
+def action_log_prob(out: torch.Tensor, action: torch.Tensor, policy: str = "categorical") -> torch.Tensor:
+    """log pi(action | s) per row of the head's output, without building the distribution for the softmax (for
+    the same reason as sample_action: it runs on the acting path, once per step)."""
+    if policy == "beta":
+        return policy_distribution(out, policy).log_prob(action)
+    return torch.log_softmax(out, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+
 def beta_concentrations(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(alpha, beta) per action dimension: softplus + 1 of the head's two halves."""
     alpha, beta = (F.softplus(out) + 1.0).chunk(2, -1)

@@ -24,12 +24,12 @@ from a3c.loss import (
     nstep_returns,
 )
 from a3c.model import (
+    action_log_prob,
     build_model,
     flatten_parameters,
     freeze_layers,
     hidden_layers,
     num_parameters,
-    policy_distribution,
     sample_action,
     units_fired,
 )
@@ -197,7 +197,7 @@ class Rollout:
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
                 action = action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action
                 if behaviour is not None:
-                    behaviour[running, t] = policy_distribution(logits, cfg.policy).log_prob(action).numpy()
+                    behaviour[running, t] = action_log_prob(logits, action, cfg.policy).numpy()
                 action = action.numpy()
             ended = []
             for k, j in enumerate(running):
@@ -238,10 +238,8 @@ class Rollout:
         The ratio is truncated at 1, as IMPALA's rho-bar, so that an action the newer policy favours cannot
         make its step larger than on-policy; the mean ratio goes to tensorboard as policy/importance_ratio."""
         with torch.no_grad():
-            now = policy_distribution(logits, self.cfg.policy).log_prob(torch.from_numpy(actions))
-            ratio = torch.exp(now - torch.from_numpy(acted)).clamp(max=1.0)
-        self.last_ratio = float(ratio.mean())
-        return ratio
+            now = action_log_prob(logits, torch.from_numpy(actions), self.cfg.policy)
+            return torch.exp(now - torch.from_numpy(acted)).clamp(max=1.0)
 
     def gradient(self, segments: list[Segment]) -> Stats:
         """Fill grad_msg.payload with the clipped gradient of the A3C loss over every segment's steps; return
@@ -326,7 +324,7 @@ class Rollout:
             kl_scale,
             sil,
             sil_share,
-            self.last_ratio if weights is not None else 1.0,
+            float(weights.mean()) if weights is not None else 1.0,
         )
 
 

@@ -69,3 +69,13 @@ def pytest_collection_modifyitems(items):
         slow = SLOW_TESTS.get(module, ())
         if slow == "*" or item.originalname in slow:
             item.add_marker(pytest.mark.slow)
+
+
+class Counted:
+    """An MPI.Status stand-in that reports a message of `floats` float32 elements."""
+
+    def __init__(self, floats):
+        self.floats = floats
+
+    def Get_count(self, _datatype):
+        return self.floats

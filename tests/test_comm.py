@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import Counted
 from mpi4py import MPI
 
 from a3c import comm
@@ -68,16 +69,6 @@ def test_a_payload_nobody_wrote_is_marked():
     msg.write_header(0, 20, 80, 0.0, 0.0, 0.0, 0.0)
     msg.seal()
     assert int(msg.ints[comm.G_STATUS]) == comm.STATUS_NON_FINITE
-
-
-class Counted:
-    """An MPI.Status stand-in that reports a message of `floats` float32 elements."""
-
-    def __init__(self, floats):
-        self.floats = floats
-
-    def Get_count(self, _datatype):
-        return self.floats
 
 
 def test_a_request_for_parameters_is_the_header_alone_and_only_a_request_may_be_that_short():

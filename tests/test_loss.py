@@ -205,5 +205,17 @@ def test_the_importance_ratio_is_the_newer_policys_probability_over_the_acting_o
     acted = np.log(np.array([0.5, 0.5], np.float32))
     ratio = Rollout.importance_weights(worker, logits, np.array([0, 1]), acted)
     assert ratio.tolist() == pytest.approx([1.0, 0.5], rel=1e-6)
-    assert worker.last_ratio == pytest.approx(0.75, rel=1e-6)
+    assert float(ratio.mean()) == pytest.approx(0.75, rel=1e-6)  # what policy/importance_ratio logs
     assert not ratio.requires_grad
+
+
+def test_the_acting_log_probability_is_the_distributions_without_building_it():
+    """Logits (log 3, 0) give p = (0.75, 0.25): log 0.75 and log 0.25, as Categorical's log_prob; a Beta
+    policy's is its distribution's own."""
+    from a3c.model import action_log_prob, policy_distribution
+
+    logits = torch.tensor([[math.log(3.0), 0.0], [math.log(3.0), 0.0]])
+    got = action_log_prob(logits, torch.tensor([0, 1]))
+    assert got.tolist() == pytest.approx([math.log(0.75), math.log(0.25)], rel=1e-6)
+    out, action = torch.randn(2, 6), torch.full((2, 3), 0.3)
+    assert torch.equal(action_log_prob(out, action, "beta"), policy_distribution(out, "beta").log_prob(action))

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from conftest import Counted
 from mpi4py import MPI
 
 from a3c import comm, fused
@@ -351,16 +352,6 @@ def test_a_message_without_a_gradient_counts_its_frames_and_episodes_and_steps_n
     assert (c.updates, c.rejected_gradients, c.frames, c.episodes) == (0, 0, 32, 2)
     assert np.array_equal(m.params, before) and not m.monitor.updates  # no statistics to log either
     m.monitor.close()
-
-
-class Counted:
-    """An MPI.Status stand-in that reports a message of `floats` float32 elements."""
-
-    def __init__(self, floats):
-        self.floats = floats
-
-    def Get_count(self, _datatype):
-        return self.floats
 
 
 def test_a_request_for_parameters_is_answered_with_the_current_ones_and_counts_nothing_else(tmp_path):

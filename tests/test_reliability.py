@@ -180,14 +180,14 @@ def test_self_imitation_memories_survive_an_orderly_stop_and_are_used_once(tmp_p
         )
     assert step <= 4000  # the resumed part's own episodes end about 2,000 frames after it, within the budget ...
 
-    second = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--log-interval", "0.5"), run_dir)
+    # A point at every gradient: with 0.5 s points, a fast machine fits 1,800 frames into one or two of them.
+    second = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--log-interval", "0.001"), run_dir)
     assert second.wait() == 0, second.output[-3000:]
     for rank in (1, 2):
         assert f"rank {rank}: self-imitation memory restored from the stop at frame" in second.output
     # ... so only the restored memories can give the frames before then a self-imitation term. Without them,
     # every point before then would be exactly 0. With them, a point can still be 0: a batch in which the
-    # critic values every drawn step above its return imitates nothing, and on a loaded machine a 0.5 s log
-    # point holds one or two gradients, so half the points were 0 in two runs beside a training job.
+    # critic values every drawn step above its return imitates nothing (half the points were, in two runs).
     resumed = [v for f, v in scalars(run_dir, "losses/sil_loss") if step < f < step + 1800]
     assert sum(v > 0 for v in resumed) >= 2, resumed
     assert not list((run_dir / "checkpoints").glob("*sil-rank*"))

@@ -8,7 +8,9 @@
 # guard on, which first acted at 1.54 M frames). w15-plain-seed2 is left out: it was stopped at 0.51 M frames,
 # before any target. The plot shows the three recipes at 300, 500 and 800; the table has every run. After the
 # table, E(W) of every variant once more against newdefault's 2-worker runs (--baseline newdefault): what a
-# variant at W workers gives next to the plain recipe at 2. Run from the repository root.
+# variant at W workers gives next to the plain recipe at 2. latestlr5.8e-4 is --gradient-at latest with the lr
+# 1e-3/sqrt(3) at every worker count (its 2-worker runs took that lr from the default's rule, the others from
+# --lr 0.000577). Run from the repository root.
 B=runs/baseline
 S=runs/scaling
 RUNS=(
@@ -42,6 +44,8 @@ RUNS=(
   --run w16-latest-seed1=$S/w16-latest-seed1
   --run w16-latestlr5.8e-4-seed1=$S/w16-latest-lr5.8e-4-seed1
   --run w16-latestlr5.8e-4-seed2=$S/w16-latest-lr5.8e-4-seed2
+  --run w2-latestlr5.8e-4-seed2=$S/w2-latest-seed2 --run w2-latestlr5.8e-4-seed3=$S/w2-latest-seed3
+  --run w4-latestlr5.8e-4-seed1=$S/w4-latest-seed1 --run w8-latestlr5.8e-4-seed1=$S/w8-latest-lr5.8e-4-seed1
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \

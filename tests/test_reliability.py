@@ -187,7 +187,7 @@ def test_self_imitation_memories_survive_an_orderly_stop_and_are_used_once(tmp_p
         assert f"rank {rank}: self-imitation memory restored from the stop at frame" in second.output
     # ... so only the restored memories can give the frames before then a self-imitation term. Without them,
     # every point before then would be exactly 0. With them, a point can still be 0: a batch in which the
-    # critic values every drawn step above its return imitates nothing (half the points were, in two runs).
+    # critic values every drawn step above its return imitates nothing, so not every point is above 0.
     resumed = [v for f, v in scalars(run_dir, "losses/sil_loss") if step < f < step + 1800]
     assert sum(v > 0 for v in resumed) >= 2, resumed
     assert not list((run_dir / "checkpoints").glob("*sil-rank*"))

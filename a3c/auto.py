@@ -24,19 +24,31 @@ BASE_LR_DDQN = 1e-4
 SIL_COEF = 1.0
 SIL_LAG_FLOOR = 3
 
+# Where the gradient is computed. At the latest weights its lag is only the updates applied during its own
+# backward pass, measured at about a quarter of W - 1 (4.2 at 16 workers), and the 16-worker runs reached 800
+# at the lr 2 workers train with, where the W rule's lr stalled (runs/EXPERIMENTS.md, "--gradient-at latest").
+# So with it and self-imitation the lr is 2 workers' at every worker count.
+GRADIENT_AT = "latest"
+
 
 def auto_settings(cfg: Config, workers: int) -> dict:
     """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1): {field: value}."""
     chosen = {}
-    sil = cfg.sil_coef
+    sil, at = cfg.sil_coef, cfg.gradient_at
     if cfg.sil_coef == AUTO and cfg.algo == "a3c":
         sil = chosen["sil_coef"] = SIL_COEF if cfg.policy == "categorical" else 0.0
+    if cfg.gradient_at == "auto" and cfg.algo == "a3c":  # Double DQN's workers never read it
+        at = chosen["gradient_at"] = GRADIENT_AT if cfg.mode == "async" else "acting"
     if cfg.lr == 0:
-        lag = max(workers - 1, SIL_LAG_FLOOR if cfg.algo == "a3c" and sil > 0 else 1)
+        floor = SIL_LAG_FLOOR if cfg.algo == "a3c" and sil > 0 else 1
+        lag = floor if at == "latest" and sil > 0 else max(workers - 1, floor)
         chosen["lr"] = (BASE_LR_DDQN if cfg.algo == "ddqn" else BASE_LR) / lag**0.5
     return dict(sorted(chosen.items()))
 
 
 def describe_auto(chosen: dict, workers: int) -> str:
-    settings = ", ".join(f"{flag(k)} {v:,}" if isinstance(v, int) else f"{flag(k)} {v:.3g}" for k, v in chosen.items())
+    def shown(v) -> str:
+        return v if isinstance(v, str) else f"{v:,}" if isinstance(v, int) else f"{v:.3g}"
+
+    settings = ", ".join(f"{flag(k)} {shown(v)}" for k, v in chosen.items())
     return f"chosen for {workers} workers: {settings} (give the option to set it yourself)"

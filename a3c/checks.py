@@ -105,7 +105,7 @@ def validate(cfg: Config) -> None:
     if cfg.max_lag < 0:
         raise ConfigError(f"--max-lag must be >= 0 (0 keeps every gradient), got {cfg.max_lag}")
     for name, off in (("max_lag", 0), ("lag_scaling", "none"), ("delay_compensation", 0.0), ("gradient_at", "acting")):
-        if cfg.mode != "async" and getattr(cfg, name) != off:
+        if cfg.mode != "async" and getattr(cfg, name) not in (off, DEFAULTS[name]):
             raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {cfg.mode}")
     check_algo_options(cfg)
     check_sil_options(cfg)

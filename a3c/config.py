@@ -198,7 +198,8 @@ class Config:
     """optimizer held by rank 0"""
     lr: float = 0.0
     """initial learning rate; 0 chooses it from the worker count W: 1e-3 / sqrt(W - 1), at most 1e-3, and at
-    most 1e-3 / sqrt(3) with self-imitation on; with --algo ddqn 1e-4 / sqrt(W - 1) (see auto_settings)"""
+    most 1e-3 / sqrt(3) with self-imitation on; 1e-3 / sqrt(3) at any W with --gradient-at latest and
+    self-imitation; with --algo ddqn 1e-4 / sqrt(W - 1) (see auto_settings)"""
     lr_schedule: Literal["linear", "constant"] = "linear"
     """linear anneals the learning rate to 0 at total_frames"""
     lr_return_start: float = 0.0
@@ -264,8 +265,9 @@ class Config:
     w_sent is applied as g + lambda * g * g * (w_now - w_sent), a first-order correction towards the gradient
     at the weights it is applied to; 0 = off"""
 
-    gradient_at: Literal["acting", "latest"] = "acting"
-    """async: acting computes each gradient at the weights its rollout was acted with, as A3C does, so it
+    gradient_at: Literal["auto", "acting", "latest"] = "auto"
+    """auto chooses it (see auto_settings): latest with --algo a3c in --mode async, acting otherwise. async:
+    acting computes each gradient at the weights its rollout was acted with, as A3C does, so it
     reaches rank 0 about W - 1 updates after those weights; latest: after its rollout the worker asks rank 0
     for the current weights and computes the gradient at them, the policy term weighted by the truncated
     importance ratio min(1, pi_now(a|s) / pi_acted(a|s)) (IMPALA's rho-bar of 1), so the gradient itself is

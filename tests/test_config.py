@@ -152,19 +152,33 @@ def test_launcher_refuses_a_bad_restart_count():
      (65, 1.25e-4, 1.25e-4)],
 )  # fmt: skip
 def test_the_options_left_to_the_worker_count_follow_it(workers, plain_lr, sil_lr):
-    # lr 1e-3 / sqrt(W - 1), never above 1e-3: by hand, sqrt(4) = 2, sqrt(9) = 3, sqrt(16) = 4, sqrt(64) = 8;
-    # self-imitation at weight 1 at every worker count, and with it the lag counts as at least 3 (the lr of 4
-    # workers, 1e-3 / sqrt(3) = 5.77e-4)
+    # Gradients at the acting weights: lr 1e-3 / sqrt(W - 1), never above 1e-3: by hand, sqrt(4) = 2,
+    # sqrt(9) = 3, sqrt(16) = 4, sqrt(64) = 8; self-imitation at weight 1 at every worker count, and with it
+    # the lag counts as at least 3 (the lr of 4 workers, 1e-3 / sqrt(3) = 5.77e-4)
     from a3c.auto import auto_settings
 
-    assert auto_settings(Config(), workers) == {"lr": pytest.approx(sil_lr), "sil_coef": 1.0}
-    assert auto_settings(Config(lr=7e-4, sil_coef=0.0), workers) == {}  # an explicit value is never replaced
-    assert auto_settings(Config(sil_coef=0.5), workers) == {"lr": pytest.approx(sil_lr)}
-    assert auto_settings(Config(sil_coef=0.0), workers) == {"lr": pytest.approx(plain_lr)}  # the plain recipe
-    assert auto_settings(Config(lr=7e-4), workers) == {"sil_coef": 1.0}
-    # a Beta policy's continuous actions do not fit the memory; Double DQN has no self-imitation, and its
-    # workers never read the option
-    assert auto_settings(Config(policy="beta"), workers) == {"lr": pytest.approx(plain_lr), "sil_coef": 0.0}
+    acting = Config(gradient_at="acting")
+    assert auto_settings(acting, workers) == {"lr": pytest.approx(sil_lr), "sil_coef": 1.0}
+    assert auto_settings(Config(lr=7e-4, sil_coef=0.0, gradient_at="acting"), workers) == {}  # never replaced
+    assert auto_settings(Config(sil_coef=0.5, gradient_at="acting"), workers) == {"lr": pytest.approx(sil_lr)}
+    plain = {"lr": pytest.approx(plain_lr)}
+    assert auto_settings(Config(sil_coef=0.0, gradient_at="acting"), workers) == plain  # the plain recipe
+    assert auto_settings(Config(lr=7e-4, gradient_at="acting"), workers) == {"sil_coef": 1.0}
+    # The default computes each gradient at the latest weights, and with self-imitation its lr is then 4
+    # workers' at any worker count: 1e-3 / sqrt(3)
+    latest = {"gradient_at": "latest", "sil_coef": 1.0}
+    assert auto_settings(Config(), workers) == {**latest, "lr": pytest.approx(1e-3 / 3**0.5)}
+    assert auto_settings(Config(lr=7e-4), workers) == latest
+    assert auto_settings(Config(gradient_at="latest", sil_coef=0.5), workers) == {"lr": pytest.approx(1e-3 / 3**0.5)}
+    # without self-imitation it keeps the worker count's rule, the one measured without it
+    assert auto_settings(Config(sil_coef=0.0), workers) == {"gradient_at": "latest", **plain}
+    # lock-step gradients are all computed at the current weights already
+    assert auto_settings(Config(mode="sync"), workers) == {
+        "gradient_at": "acting", "lr": pytest.approx(sil_lr), "sil_coef": 1.0
+    }  # fmt: skip
+    # a Beta policy's continuous actions do not fit the memory; Double DQN has no self-imitation nor gradient
+    # at the latest weights, and its workers never read either option
+    assert auto_settings(Config(policy="beta"), workers) == {"gradient_at": "latest", **plain, "sil_coef": 0.0}
     assert auto_settings(Config(algo="ddqn"), workers) == {"lr": pytest.approx(plain_lr / 10)}
 
 
@@ -173,10 +187,14 @@ def test_a_run_records_what_was_chosen_for_its_worker_count(tmp_path):
 
     cfg, _, _ = prepare(["--run-dir", str(tmp_path / "auto")], world_size=18)  # 17 workers
     data = json.loads((tmp_path / "auto" / "config.json").read_text())
-    assert cfg.lr == pytest.approx(2.5e-4) and data["config"]["lr"] == cfg.lr
+    assert cfg.lr == pytest.approx(1e-3 / 3**0.5) and data["config"]["lr"] == cfg.lr
     assert cfg.sil_coef == 1.0 and data["config"]["sil_coef"] == 1.0
-    assert data["auto"] == {"lr": cfg.lr, "sil_coef": 1.0}
-    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "given"), "--lr", "1e-3", "--sil-coef", "0"], world_size=17)
+    assert cfg.gradient_at == "latest" and data["config"]["gradient_at"] == "latest"
+    assert data["auto"] == {"gradient_at": "latest", "lr": cfg.lr, "sil_coef": 1.0}
+    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "acting"), "--gradient-at", "acting"], world_size=18)
+    assert cfg.lr == pytest.approx(2.5e-4) and cfg.gradient_at == "acting"  # 1e-3 / sqrt(16)
+    given = ["--lr", "1e-3", "--sil-coef", "0", "--gradient-at", "acting"]
+    cfg, _, _ = prepare(["--run-dir", str(tmp_path / "given"), *given], world_size=17)
     data = json.loads((tmp_path / "given" / "config.json").read_text())
     assert cfg.lr == 1e-3 and cfg.sil_coef == 0.0 and data["auto"] == {}
     # 2 workers get self-imitation too, and an lr no higher than 4 workers'

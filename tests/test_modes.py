@@ -28,10 +28,10 @@ def test_sync_mode_is_lock_step_and_deterministic(mpirun, tmp_path):
 
 
 def test_async_lag_is_measured_and_stale_gradients_dropped(mpirun, tmp_path):
-    """4 workers on this machine's 2 cores: a gradient arrives ~3 updates late on average. --max-lag 1 drops
-    the older ones (their frames still count) and the histogram shows the lags."""
+    """4 workers on this machine's 2 cores, each gradient at its acting weights: it arrives ~3 updates late on
+    average. --max-lag 1 drops the older ones (their frames still count) and the histogram shows the lags."""
     run_dir = tmp_path / "drop"
-    s = train(mpirun, 5, run_dir, "--max-lag", "1")
+    s = train(mpirun, 5, run_dir, "--max-lag", "1", "--gradient-at", "acting")
     assert s["lag_mean"] > 1 and s["lag_max"] > 1
     assert s["lag_dropped"] > 0 and s["updates"] == s["gradients"] - s["lag_dropped"]
     assert s["frames"] >= 1600 and s["lag_scaled"] == 0
@@ -42,7 +42,7 @@ def test_async_lag_is_measured_and_stale_gradients_dropped(mpirun, tmp_path):
 
 
 def test_async_lag_scaling_keeps_every_gradient(mpirun, tmp_path):
-    s = train(mpirun, 5, tmp_path / "scale", "--lag-scaling", "inverse")
+    s = train(mpirun, 5, tmp_path / "scale", "--lag-scaling", "inverse", "--gradient-at", "acting")
     assert s["updates"] == s["gradients"] and s["lag_dropped"] == 0
     assert 0 < s["lag_scaled"] < s["gradients"]  # lag 0 and 1 keep the full step
 

@@ -25,7 +25,7 @@ SIL_COEF = 1.0
 SIL_LAG_FLOOR = 3
 
 # Where the gradient is computed. At the latest weights its lag is only the updates applied during its own
-# backward pass, measured at about a quarter of W - 1 (4.2 at 16 workers), and the 16-worker runs reached 800
+# backward pass, measured at about 0.3 (W - 1) on 2 cores (4.2 at 16 workers), and the 16-worker runs reached 800
 # at the lr 2 workers train with, where the W rule's lr stalled (runs/EXPERIMENTS.md, "--gradient-at latest").
 # So with it and self-imitation the lr is 2 workers' at every worker count.
 GRADIENT_AT = "latest"

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
+from a3c.tools import efficiency as efficiency_tool
 from a3c.tools.efficiency import drop_after, efficiency, frames_to, main, run_row, score
 
 
@@ -58,7 +59,7 @@ def test_the_score_is_the_final_evaluation_or_else_the_latest_one_with_its_frame
     assert score(tmp_path) == "861.8 ± 89.3"
 
 
-def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsys):
+def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsys, monkeypatch):
     def row(variant, w, seed, to800):
         return {"variant": variant, "workers": w, "seed": seed, "to": {"800": to800}}
 
@@ -85,6 +86,18 @@ def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsy
     assert "--plot-targets 60: not in --targets" in capsys.readouterr().err and not png.exists()
     assert main([str(tmp_path), "--targets", "50", "--window", "1", "--out", str(png), "--plot-variants", "new"]) == 0
     assert png.stat().st_size > 0
+    # a variant may be shown under a legend text of its own; the name before "=" must still be a variant
+    assert main([str(tmp_path), "--targets", "50", "--out", str(png), "--plot-variants", "old=the old one"]) == 2
+    assert "--plot-variants old: no such variant" in capsys.readouterr().err
+    legends = []
+    real = efficiency_tool.plot
+    monkeypatch.setattr(efficiency_tool, "plot", lambda *a: legends.append(real(*a)))
+    writer = SummaryWriter(log_dir=str(tmp_path / "w2-plain-seed1"))
+    writer.add_scalar("charts/episodic_return", 60.0, 1000)
+    writer.close()
+    shown = ["new=today's recipe", "plain"]
+    assert main([str(tmp_path), "--targets", "50", "--window", "1", "--out", str(png), "--plot-variants", *shown]) == 0
+    assert legends == [["today's recipe", "plain", "stopped before it"]]
 
 
 def test_a_run_from_a_pretrained_network_is_charged_its_frames(tmp_path):

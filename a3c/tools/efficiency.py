@@ -148,9 +148,10 @@ def format_rows(rows: list[dict], targets: list[float], level: float) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], targets: list[float], out: Path, variants: list[str] | None = None) -> None:
+def plot(rows: list[dict], targets: list[float], out: Path, variants: list[str] | None = None, labels=None) -> list:
     """Frames to each target against W, a line through each variant's means; a run that stopped before a
-    target is a hollow triangle at the frames it had, the least it would have needed."""
+    target is a hollow triangle at the frames it had, the least it would have needed. labels: {variant: legend
+    text} where the variant's name would not say what it is. Returns the legend's texts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -177,11 +178,13 @@ def plot(rows: list[dict], targets: list[float], out: Path, variants: list[str] 
         ax.set_xscale("log", base=2)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("frames to reach it (millions)")
-    handles = [plt.Line2D([], [], color=colors(i), marker="o", label=v) for i, v in enumerate(variants)]
+    labels = labels or {}
+    handles = [plt.Line2D([], [], color=colors(i), marker="o", label=labels.get(v, v)) for i, v in enumerate(variants)]
     handles.append(plt.Line2D([], [], color="gray", marker="^", mfc="none", ls="", label="stopped before it"))
-    axes[0][0].legend(handles=handles, fontsize=7)
-    fig.tight_layout()
+    fig.legend(handles=handles, fontsize=7, loc="lower center", ncol=len(handles), frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))  # the legend below the panels, clear of their points
     fig.savefig(out, dpi=90)
+    return [h.get_label() for h in handles]
 
 
 def print_efficiency(table: dict, baseline: str | None = None) -> None:
@@ -210,7 +213,10 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     p.add_argument("--out", type=Path, default=None, help="frames-to-target against workers, as a PNG")
     p.add_argument("--json", type=Path, default=None, help="write the rows and the efficiency table here")
-    p.add_argument("--plot-variants", nargs="+", default=None, metavar="VARIANT", help="--out: only these (all)")
+    p.add_argument(
+        "--plot-variants", nargs="+", default=None, metavar="VARIANT[=LABEL]",
+        help="--out: only these (all), each under LABEL in the legend where given",
+    )  # fmt: skip
     p.add_argument("--plot-targets", type=float, nargs="+", default=None, help="--out: only these (--targets)")
     p.add_argument(
         "--baseline", default=None, metavar="VARIANT",
@@ -244,7 +250,10 @@ def main(argv=None) -> int:
         return 2
     rows.sort(key=lambda r: (r["variant"], r["workers"], r["seed"]))
     known = {r["variant"] for r in rows}
-    unknown = [v for v in args.plot_variants or [] if v not in known]
+    labels = dict(v.partition("=")[::2] for v in args.plot_variants or [])
+    plotted = list(labels) or None
+    labels = {v: text for v, text in labels.items() if text}
+    unknown = [v for v in plotted or [] if v not in known]
     missing = [t for t in args.plot_targets or [] if t not in args.targets]
     problem = ""
     if args.baseline and not any(r["variant"] == args.baseline and r["workers"] == 2 for r in rows):
@@ -265,7 +274,7 @@ def main(argv=None) -> int:
         print(f"\nagainst {args.baseline}'s 2-worker runs (--baseline):")
         print_efficiency(against, args.baseline)
     if args.out:
-        plot(rows, args.plot_targets or args.targets, args.out, args.plot_variants)
+        plot(rows, args.plot_targets or args.targets, args.out, plotted, labels)
     if args.json:
         data = {"rows": rows, "efficiency": table}
         if against is not None:

@@ -1,16 +1,17 @@
 #!/bin/bash
 # The scaling table and plot: frames to each moving-average target against the worker count, for the old
 # default (lr 1e-3 at every worker count), the lr from W ("newdefault": lr 1e-3/sqrt(W-1), self-imitation off)
-# and today's default ("default": --sil-coef 1 at every worker count, with the lr 1e-3/sqrt(max(W-1, 3)), so
+# and the default until 2026-12-22 ("default": --sil-coef 1 at every worker count, with the lr 1e-3/sqrt(max(W-1, 3)), so
 # its runs at 4, 8 and 16 are the sil1 ones and at 2 the sil1-lr5.8e-4 ones). At 2 workers the old default and
 # newdefault are the same recipe, so the three committed 2-worker runs of it serve both (lag-w15/w2-plain and
 # w15-plain ran a constant lr to a 1.5 M budget, the rest the linear schedule over 6 M; runs/reference had the
 # guard on, which first acted at 1.54 M frames). w15-plain-seed2 is left out: it was stopped at 0.51 M frames,
-# before any target. The plot shows the three recipes at 300, 500 and 800; the table has every run. After the
+# before any target. The plot is at 300, 500 and 800; the table has every run. After the
 # table, E(W) of every variant once more against newdefault's 2-worker runs (--baseline newdefault): what a
 # variant at W workers gives next to the plain recipe at 2. latestlr5.8e-4 is --gradient-at latest with the lr
 # 1e-3/sqrt(3) at every worker count (its 2-worker runs took that lr from the default's rule, the others from
-# --lr 0.000577). Run from the repository root.
+# --lr 0.000577); it is the default since 2026-12-22, and "default" the one before it. The plot shows the
+# first default, the one until 2026-12-22 and the one since. Run from the repository root.
 B=runs/baseline
 S=runs/scaling
 RUNS=(
@@ -49,5 +50,6 @@ RUNS=(
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \
-  --plot-variants olddefault newdefault default --plot-targets 300 500 800 --baseline newdefault \
+  --plot-variants "olddefault=lr 1e-3 (the first default)" "default=gradients at the acting weights (the default to 2026-12-22)" \
+  "latestlr5.8e-4=--gradient-at latest, lr 5.8e-4 (the default since 2026-12-22)" --plot-targets 300 500 800 --baseline newdefault \
   --json $S/efficiency.json "$@"

@@ -182,6 +182,16 @@ def test_the_options_left_to_the_worker_count_follow_it(workers, plain_lr, sil_l
     assert auto_settings(Config(algo="ddqn"), workers) == {"lr": pytest.approx(plain_lr / 10)}
 
 
+def test_the_console_line_names_each_choice_as_its_option_would_be_given():
+    from a3c.auto import describe_auto
+
+    chosen = {"gradient_at": "latest", "lr": 1e-3 / 3**0.5, "sil_capacity": 20_000, "sil_coef": 1.0}
+    assert describe_auto(chosen, 16) == (
+        "chosen for 16 workers: --gradient-at latest, --lr 0.000577, --sil-capacity 20,000, --sil-coef 1"
+        " (give the option to set it yourself)"
+    )
+
+
 def test_a_run_records_what_was_chosen_for_its_worker_count(tmp_path):
     from a3c.train import prepare
 

@@ -32,7 +32,8 @@ GRADIENT_AT = "latest"
 
 
 def auto_settings(cfg: Config, workers: int) -> dict:
-    """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1): {field: value}."""
+    """The values chosen from the worker count for the options left to it (lr 0, sil_coef -1, gradient_at auto):
+    {field: value}."""
     chosen = {}
     sil, at = cfg.sil_coef, cfg.gradient_at
     if cfg.sil_coef == AUTO and cfg.algo == "a3c":

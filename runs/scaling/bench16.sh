@@ -10,7 +10,7 @@ out=${1:-runs/scaling/16core}
 py=${A3C_PYTHON:-.venv/bin/python}
 read -r -a workers <<< "${WORKERS:-1 2 4 8 15}"
 {
-    echo "cores: $(nproc), $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | xargs)"
+    echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | xargs)"  # a3c.bench.scaling prints the core count
     echo "commit: $(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
     timeout 570 "$py" -m a3c.bench.scaling --workers "${workers[@]}" --seconds "${SECONDS_EACH:-30}" --gradients 2000 --out "$out"
 } 2>&1 | tee "$out.txt"

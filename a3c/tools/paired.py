@@ -1,0 +1,95 @@
+"""Two evaluations of the same test seeds, compared episode by episode.
+
+    python -m a3c.tools.paired A.json B.json [--json OUT]
+
+A and B are `a3c.evaluate --json` files. Two scores over 100 episodes each carry a std of 80-180, so their
+means alone differ by chance by tens of points. But both played the same tracks (episode i is seed + i in
+each), and a hard track is hard for both: the per-episode differences A_i - B_i spread far less than the
+returns do. Their mean, with its standard error (stdev / sqrt(n)), says whether A beat B on these tracks.
+Files whose seeds differ are refused: their differences would pair unrelated tracks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+from a3c import exit_with
+
+
+class PairingError(ValueError):
+    """Two evaluations that cannot be paired episode by episode."""
+
+
+def load_eval(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise PairingError(f"{path}: not a readable a3c.evaluate JSON ({e})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("returns"), list) or "seed" not in data:
+        raise PairingError(f"{path}: not an a3c.evaluate JSON (no 'returns' list and 'seed')")
+    return data
+
+
+def paired(a: dict, b: dict) -> dict:
+    """The per-episode comparison of two evaluations of the same seeds: A - B."""
+    ra, rb = a["returns"], b["returns"]
+    if a["seed"] != b["seed"] or len(ra) != len(rb):
+        raise PairingError(
+            f"the evaluations played different seeds: {a['seed']}..{a['seed'] + len(ra) - 1} "
+            f"against {b['seed']}..{b['seed'] + len(rb) - 1}"
+        )
+    if len(ra) < 2:
+        raise PairingError(f"{len(ra)} episode(s): a standard error needs at least 2")
+    d = [x - y for x, y in zip(ra, rb)]
+    mean = statistics.fmean(d)
+    se = statistics.stdev(d) / math.sqrt(len(d))
+    return {
+        "episodes": len(d),
+        "seed": a["seed"],
+        "mean_a": statistics.fmean(ra),
+        "mean_b": statistics.fmean(rb),
+        "difference": mean,
+        "standard_error": se,
+        "z": mean / se if se > 0 else (math.copysign(math.inf, mean) if mean else 0.0),
+        "a_better": sum(x > 0 for x in d),
+        "b_better": sum(x < 0 for x in d),
+    }
+
+
+def describe(r: dict, name_a: str, name_b: str) -> str:
+    tied = r["episodes"] - r["a_better"] - r["b_better"]
+    return (
+        f"A {name_a}: {r['mean_a']:.1f}\nB {name_b}: {r['mean_b']:.1f}\n"
+        f"A - B over the same {r['episodes']} seeds ({r['seed']}..{r['seed'] + r['episodes'] - 1}): "
+        f"{r['difference']:+.1f} ± {r['standard_error']:.1f} (mean ± standard error, {r['z']:+.1f} standard errors); "
+        f"A higher in {r['a_better']}, B higher in {r['b_better']}, tied in {tied}"
+    )
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m a3c.tools.paired", description=__doc__.split("\n\n")[0])
+    p.add_argument("a", type=Path, help="an a3c.evaluate --json file")
+    p.add_argument("b", type=Path, help="another, of the same seeds")
+    p.add_argument("--json", type=Path, default=None, help="also write the comparison here (never overwrites)")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.json is not None and args.json.exists():
+        print(f"--json: {args.json} exists; not overwriting it", file=sys.stderr)
+        return exit_with(2)
+    try:
+        r = paired(load_eval(args.a), load_eval(args.b))
+    except PairingError as e:
+        print(f"a3c.tools.paired: {e}", file=sys.stderr)
+        return exit_with(2)
+    print(describe(r, str(args.a), str(args.b)))
+    if args.json is not None:
+        args.json.write_text(json.dumps({"a": str(args.a), "b": str(args.b), **r}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -45,6 +45,7 @@ RUNS=(
   --run w16-latest-seed1=$S/w16-latest-seed1
   --run w16-latestlr5.8e-4-seed1=$S/w16-latest-lr5.8e-4-seed1
   --run w16-latestlr5.8e-4-seed2=$S/w16-latest-lr5.8e-4-seed2 --run w16-latestlr5.8e-4-seed3=$S/w16-latest-lr5.8e-4-seed3
+  --run w16-latestlr5.8e-4-seed4=$S/w16-latest-lr5.8e-4-seed4
   --run w2-latestlr5.8e-4-seed2=$S/w2-latest-seed2 --run w2-latestlr5.8e-4-seed3=$S/w2-latest-seed3
   --run w2-latestlr5.8e-4-seed4=$S/w2-latest-seed4
   --run w4-latestlr5.8e-4-seed1=$S/w4-latest-seed1 --run w8-latestlr5.8e-4-seed1=$S/w8-latest-lr5.8e-4-seed1

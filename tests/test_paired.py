@@ -59,3 +59,22 @@ def test_the_command_line_refuses_in_one_line_and_keeps_an_existing_output(tmp_p
     with pytest.raises(SystemExit) as e:
         main([str(a), str(b), "--json", str(out)])
     assert e.value.code == 2 and out.read_text() == written
+
+
+def test_several_a_files_are_averaged_per_seed_first(tmp_path, capsys):
+    # A1 - B = 4, -2, 1 and A2 - B = 0, 2, 1: the mean of A1 and A2 is B + (2, 0, 1), so the difference is 1
+    # and its standard error stdev(2, 0, 1) / sqrt(3) = 1 / sqrt(3) = 0.577
+    files = {
+        "a1": evaluation([14.0, 18.0, 31.0]),
+        "a2": evaluation([10.0, 22.0, 31.0]),
+        "b": evaluation([10.0, 20.0, 30.0]),
+        "other": evaluation([10.0, 20.0, 30.0], seed=9),
+    }
+    for name, data in files.items():
+        (tmp_path / f"{name}.json").write_text(json.dumps(data))
+    a1, a2, b, other = (str(tmp_path / f"{n}.json") for n in files)
+    assert main([a1, a2, b]) == 0
+    assert "+1.0 ± 0.6" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main([a1, other, b])
+    assert e.value.code == 2 and "A evaluations played different seeds" in capsys.readouterr().err

@@ -1,12 +1,15 @@
 """Two evaluations of the same test seeds, compared episode by episode.
 
     python -m a3c.tools.paired A.json B.json [--json OUT]
+    python -m a3c.tools.paired A1.json A2.json ... B.json     # A: the per-seed mean of several runs
 
 A and B are `a3c.evaluate --json` files. Two scores over 100 episodes each carry a std of 80-180, so their
 means alone differ by chance by tens of points. But both played the same tracks (episode i is seed + i in
 each), and a hard track is hard for both: the per-episode differences A_i - B_i spread far less than the
 returns do. Their mean, with its standard error (stdev / sqrt(n)), says whether A beat B on these tracks.
-Files whose seeds differ are refused: their differences would pair unrelated tracks.
+Given several A files (seeds of one recipe), A_i is their mean on track i: the recipe's expected return there,
+which the differences then compare with B's. Files whose seeds differ are refused: their differences would
+pair unrelated tracks.
 """
 
 from __future__ import annotations
@@ -33,6 +36,15 @@ def load_eval(path: Path) -> dict:
     if not isinstance(data, dict) or not isinstance(data.get("returns"), list) or "seed" not in data:
         raise PairingError(f"{path}: not an a3c.evaluate JSON (no 'returns' list and 'seed')")
     return data
+
+
+def mean_eval(evals: list[dict]) -> dict:
+    """Several evaluations of the same seeds as one: each episode's return is their mean."""
+    first = evals[0]
+    for other in evals[1:]:
+        if other["seed"] != first["seed"] or len(other["returns"]) != len(first["returns"]):
+            raise PairingError("the A evaluations played different seeds; only the same seeds can be averaged")
+    return {"seed": first["seed"], "returns": [sum(r) / len(r) for r in zip(*(e["returns"] for e in evals))]}
 
 
 def paired(a: dict, b: dict) -> dict:
@@ -73,7 +85,7 @@ def describe(r: dict, name_a: str, name_b: str) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m a3c.tools.paired", description=__doc__.split("\n\n")[0])
-    p.add_argument("a", type=Path, help="an a3c.evaluate --json file")
+    p.add_argument("a", type=Path, nargs="+", help="a3c.evaluate --json file(s); several: their per-seed mean")
     p.add_argument("b", type=Path, help="another, of the same seeds")
     p.add_argument("--json", type=Path, default=None, help="also write the comparison here (never overwrites)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
@@ -81,13 +93,14 @@ def main(argv=None) -> int:
         print(f"--json: {args.json} exists; not overwriting it", file=sys.stderr)
         return exit_with(2)
     try:
-        r = paired(load_eval(args.a), load_eval(args.b))
+        r = paired(mean_eval([load_eval(a) for a in args.a]), load_eval(args.b))
     except PairingError as e:
         print(f"a3c.tools.paired: {e}", file=sys.stderr)
         return exit_with(2)
-    print(describe(r, str(args.a), str(args.b)))
+    name_a = str(args.a[0]) if len(args.a) == 1 else "the per-seed mean of " + ", ".join(map(str, args.a))
+    print(describe(r, name_a, str(args.b)))
     if args.json is not None:
-        args.json.write_text(json.dumps({"a": str(args.a), "b": str(args.b), **r}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"a": [str(a) for a in args.a], "b": str(args.b), **r}, indent=2) + "\n")
     return 0
 
 

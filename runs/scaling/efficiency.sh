@@ -42,6 +42,7 @@ RUNS=(
   --run w16-sil1lr4e-4-seed1=$S/w16-sil1-lr4e-4-seed1 --run w16-sil1lr4e-4-seed2=$S/w16-sil1-lr4e-4-seed2
   --run w16-sil1synclr2.3e-3-seed1=$S/w16-sync-lr2.3e-3-seed1
   --run w16-sil1lr3.3e-4-seed1=$S/w16-sil1-lr3.3e-4-seed1
+  --run w16-sil1lr5.8e-4-seed1=$S/w16-acting-lr5.8e-4-seed1
   --run w16-latest-seed1=$S/w16-latest-seed1
   --run w16-latestlr5.8e-4-seed1=$S/w16-latest-lr5.8e-4-seed1
   --run w16-latestlr5.8e-4-seed2=$S/w16-latest-lr5.8e-4-seed2 --run w16-latestlr5.8e-4-seed3=$S/w16-latest-lr5.8e-4-seed3

@@ -38,23 +38,26 @@ def load_eval(path: Path) -> dict:
     return data
 
 
+def same_seeds(a: dict, b: dict, what: str) -> None:
+    """Refuse two evaluations that did not play the same tracks."""
+    na, nb = len(a["returns"]), len(b["returns"])
+    if a["seed"] != b["seed"] or na != nb:
+        raise PairingError(
+            f"{what} played different seeds: {a['seed']}..{a['seed'] + na - 1} against {b['seed']}..{b['seed'] + nb - 1}"
+        )
+
+
 def mean_eval(evals: list[dict]) -> dict:
     """Several evaluations of the same seeds as one: each episode's return is their mean."""
-    first = evals[0]
     for other in evals[1:]:
-        if other["seed"] != first["seed"] or len(other["returns"]) != len(first["returns"]):
-            raise PairingError("the A evaluations played different seeds; only the same seeds can be averaged")
-    return {"seed": first["seed"], "returns": [sum(r) / len(r) for r in zip(*(e["returns"] for e in evals))]}
+        same_seeds(evals[0], other, "the A evaluations")
+    return {"seed": evals[0]["seed"], "returns": [sum(r) / len(r) for r in zip(*(e["returns"] for e in evals))]}
 
 
 def paired(a: dict, b: dict) -> dict:
     """The per-episode comparison of two evaluations of the same seeds: A - B."""
+    same_seeds(a, b, "the evaluations")
     ra, rb = a["returns"], b["returns"]
-    if a["seed"] != b["seed"] or len(ra) != len(rb):
-        raise PairingError(
-            f"the evaluations played different seeds: {a['seed']}..{a['seed'] + len(ra) - 1} "
-            f"against {b['seed']}..{b['seed'] + len(rb) - 1}"
-        )
     if len(ra) < 2:
         raise PairingError(f"{len(ra)} episode(s): a standard error needs at least 2")
     d = [x - y for x, y in zip(ra, rb)]

@@ -21,8 +21,6 @@ import statistics
 import sys
 from pathlib import Path
 
-from a3c import exit_with
-
 
 class PairingError(ValueError):
     """Two evaluations that cannot be paired episode by episode."""
@@ -92,14 +90,16 @@ def main(argv=None) -> int:
     p.add_argument("b", type=Path, help="another, of the same seeds")
     p.add_argument("--json", type=Path, default=None, help="also write the comparison here (never overwrites)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    # sys.exit, not a3c.exit_with: this tool never uses MPI, and exit_with would finalize an MPI that its caller
+    # (a test process, say) had initialized and still needs
     if args.json is not None and args.json.exists():
         print(f"--json: {args.json} exists; not overwriting it", file=sys.stderr)
-        return exit_with(2)
+        sys.exit(2)
     try:
         r = paired(mean_eval([load_eval(a) for a in args.a]), load_eval(args.b))
     except PairingError as e:
         print(f"a3c.tools.paired: {e}", file=sys.stderr)
-        return exit_with(2)
+        sys.exit(2)
     name_a = str(args.a[0]) if len(args.a) == 1 else "the per-seed mean of " + ", ".join(map(str, args.a))
     print(describe(r, name_a, str(args.b)))
     if args.json is not None:

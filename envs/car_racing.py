@@ -50,6 +50,8 @@ for _verified, _found in _installed.items():
 
 # Stock draws its dashboard (indicators and score) on the flipped frame, over the window's bottom 5/40.
 _BAND_TOP = stock.WINDOW_H - 5 * stock.WINDOW_H // 40
+# The dashboard starts by filling its band black, so what the canvas has in the rows flipped onto it is never seen.
+_HIDDEN_ROWS = stock.WINDOW_H - _BAND_TOP
 _SENTINEL = (255, 0, 255)  # no indicator, bar or score pixel is magenta
 _RIGHT_ANGLE_TOLERANCE = 1e-5  # pygame's special case reaches ~1e-6 rad
 # Pixels an anti-aliased outline may reach beyond a polygon's bounding box, with room to spare.
@@ -226,15 +228,15 @@ class FastCarRacing(CarRacing):
             self._mark_above_band()
         self.surf = self._canvas
         rotation = _rotation(angle)  # one for the road and the car
-        self._draw_road(zoom, trans, angle, rotation)
+        self._draw_road(zoom, trans, angle, rotation, top=_HIDDEN_ROWS)
         if rotation is None:
             self.car.draw(self.surf, zoom, trans, angle, False)
         else:
             if self._car_drawer is None or self._car_drawer.car is not self.car:  # a new car at every reset
                 self._car_drawer = CarDrawer(self.car)
             self._car_drawer.draw(self.surf, zoom, trans, rotation)
-        if self._fused and gfx.copy_flipped(self._flipped, self._canvas, _BAND_TOP):
-            # Only the dashboard's rows of the flipped frame are written; the rest is read from the canvas.
+        if self._fused and gfx.pairable(self._flipped, self._canvas):
+            # Only the dashboard is drawn on the flipped frame; the rows above its band are read from the canvas.
             self.surf = self._flipped
             self._draw_dashboard()
             if gfx.row_is(self._flipped, _BAND_TOP - 1, self._sentinel):
@@ -287,7 +289,7 @@ class FastCarRacing(CarRacing):
     def _render_road(self, zoom, translation, angle):
         self._draw_road(zoom, translation, angle, _rotation(angle))
 
-    def _draw_road(self, zoom, translation, angle, rotation) -> None:
+    def _draw_road(self, zoom, translation, angle, rotation, top: int = 0) -> None:
         """Stock's _render_road for a rotation (cos, sin) from `_rotation`, or stock's own where that is None."""
         if rotation is None:
             self.surf.fill((0, 0, 0))  # a reused surface must start as black as stock's fresh one
@@ -295,13 +297,13 @@ class FastCarRacing(CarRacing):
             return
         if _field_covers_window(zoom, translation, angle):
             # The background polygon covers every pixel and its outline lies off screen: a fill is the same.
-            self._draw_visible(zoom, translation, rotation, background=self.bg_color)
+            self._draw_visible(zoom, translation, rotation, background=self.bg_color, top=top)
         else:
             self.surf.fill((0, 0, 0))
             self._draw_colored_polygon(self.surf, _FIELD, self.bg_color, zoom, translation, angle, clip=False)
-            self._draw_visible(zoom, translation, rotation)
+            self._draw_visible(zoom, translation, rotation, top=top)
 
-    def _draw_visible(self, zoom, translation, rotation, background=None) -> None:
+    def _draw_visible(self, zoom, translation, rotation, background=None, top: int = 0) -> None:
         """Stock's _draw_colored_polygon for every grass patch and road polygon in order, in one batch, after
         filling the surface with `background` if one is given."""
         x, y = _project(self._polys, zoom, translation, rotation)
@@ -313,4 +315,4 @@ class FastCarRacing(CarRacing):
         rgb[: len(shown) - len(road)] = np.asarray(self.grass_color, dtype=np.float64).astype(np.int64)
         if len(road):
             rgb[len(shown) - len(road) :] = np.array([self.road_poly[i][1] for i in road.tolist()], dtype=np.float64)
-        gfx.draw_polygons(self.surf, x[shown], y[shown], rgb, background)
+        gfx.draw_polygons(self.surf, x[shown], y[shown], rgb, background, top)

@@ -16,17 +16,36 @@
 #include <stdlib.h>
 #include <string.h>
 
+#if defined(__SSE2__) && !defined(GFX_NO_SIMD)
+#include <emmintrin.h>
+#define GFX_SIMD 1
+#else
+#define GFX_SIMD 0
+#endif
+
+/* n pixels of one colour from p: the fills write most of the canvas's 3 MB, and a store a pixel is what the
+ * compiler makes of the plain loop (it cannot rule out that the pixels alias the span table). */
+static void fill_pixels(uint32_t *p, int n, uint32_t color) {
+    int i = 0;
+#if GFX_SIMD
+    __m128i v = _mm_set1_epi32((int)color);
+    for (; i + 4 <= n; i += 4) _mm_storeu_si128((__m128i *)(p + i), v);
+#endif
+    for (; i < n; i++) p[i] = color;
+}
+
 typedef struct {
     uint32_t *pixels;
     int pitch; /* in pixels */
     int width, height;
+    int top; /* rows above it are clipped as part of the canvas but never written: nobody reads them */
     uint32_t mask[3];
     uint32_t shift[3];
 } canvas;
 
 enum { LEFT = 1, RIGHT = 2, BOTTOM = 4, TOP = 8 };
 
-static int inside(const canvas *c, int x, int y) { return x >= 0 && x < c->width && y >= 0 && y < c->height; }
+static int inside(const canvas *c, int x, int y) { return x >= 0 && x < c->width && y >= c->top && y < c->height; }
 
 static void plot(const canvas *c, int x, int y, uint32_t color) {
     if (inside(c, x, y)) c->pixels[y * c->pitch + x] = color;
@@ -47,17 +66,16 @@ static void plot_weighted(const canvas *c, int16_t x, int16_t y, uint32_t color,
 
 static void hline(const canvas *c, int16_t x1, int16_t x2, int16_t y, uint32_t color) {
     if (x1 > x2) { int16_t t = x1; x1 = x2; x2 = t; }
-    if (x2 < 0 || x1 > c->width - 1 || y < 0 || y > c->height - 1) return;
+    if (x2 < 0 || x1 > c->width - 1 || y < c->top || y > c->height - 1) return;
     if (x1 < 0) x1 = 0;
     if (x2 > c->width - 1) x2 = (int16_t)(c->width - 1);
-    uint32_t *p = c->pixels + y * c->pitch;
-    for (int x = x1; x <= x2; x++) p[x] = color;
+    fill_pixels(c->pixels + y * c->pitch + x1, x2 - x1 + 1, color);
 }
 
 static void vline(const canvas *c, int16_t x, int16_t y1, int16_t y2, uint32_t color) {
     if (y1 > y2) { int16_t t = y1; y1 = y2; y2 = t; }
-    if (x < 0 || x > c->width - 1 || y2 < 0 || y1 > c->height - 1) return;
-    if (y1 < 0) y1 = 0;
+    if (x < 0 || x > c->width - 1 || y2 < c->top || y1 > c->height - 1) return;
+    if (y1 < c->top) y1 = (int16_t)c->top;
     if (y2 > c->height - 1) y2 = (int16_t)(c->height - 1);
     for (int y = y1; y <= y2; y++) c->pixels[y * c->pitch + x] = color;
 }
@@ -191,7 +209,7 @@ static void row_range(const canvas *c, const int16_t *vy, int n, int *first, int
         else if (vy[i] > hi) hi = vy[i];
     }
     /* rows outside the canvas draw nothing; maxy keeps its meaning for SDL_gfx's last-row rule */
-    *first = lo < 0 ? 0 : lo;
+    *first = lo < c->top ? c->top : lo;
     *last = hi > c->height - 1 ? c->height - 1 : hi;
     *maxy = hi;
 }
@@ -244,8 +262,7 @@ static void filled_polygon(const canvas *c, const span_table *t, int p, uint32_t
         int e = t->at[p] + r;
         const int *span = t->span + 2 * MAX_SPANS * e;
         uint32_t *row = c->pixels + (t->first[p] + r) * c->pitch;
-        for (int s = 0; s < t->count[e]; s++)
-            for (int x = span[2 * s]; x <= span[2 * s + 1]; x++) row[x] = color;
+        for (int s = 0; s < t->count[e]; s++) fill_pixels(row + span[2 * s], span[2 * s + 1] - span[2 * s] + 1, color);
     }
 }
 
@@ -266,7 +283,7 @@ static int fill_background(const canvas *c, const span_table *t, int n_polygons,
             fill[y] += t->count[e];
         }
     }
-    for (int y = 0; y < c->height; y++) {
+    for (int y = c->top; y < c->height; y++) {
         int *row = spans + 2 * (y ? end[y - 1] : 0), k = fill[y];
         for (int i = 1; i < k; i++) { /* by left end */
             int l = row[2 * i], r = row[2 * i + 1], j = i - 1;
@@ -276,10 +293,10 @@ static int fill_background(const canvas *c, const span_table *t, int n_polygons,
         uint32_t *pix = c->pixels + y * c->pitch;
         int x = 0; /* first pixel not yet settled */
         for (int i = 0; i < k; i++) {
-            for (; x < row[2 * i]; x++) pix[x] = bg;
+            if (row[2 * i] > x) fill_pixels(pix + x, row[2 * i] - x, bg);
             if (row[2 * i + 1] + 1 > x) x = row[2 * i + 1] + 1;
         }
-        for (; x < c->width; x++) pix[x] = bg;
+        if (c->width > x) fill_pixels(pix + x, c->width - x, bg);
     }
     free(end);
     free(fill);
@@ -289,12 +306,13 @@ static int fill_background(const canvas *c, const span_table *t, int n_polygons,
 
 /* For each polygon in order: its anti-aliased outline, then its fill, as CarRacing's _draw_colored_polygon;
  * first, with has_background, the surface filled with background. vx, vy: n_polygons * n_vertices int16
- * coordinates (pygame's truncation already applied); colors and background: mapped. */
-int draw_polygons(uint32_t *pixels, int pitch, int width, int height, const uint32_t *mask, const uint32_t *shift,
-                  const int16_t *vx, const int16_t *vy, int n_polygons, int n_vertices, const uint32_t *colors,
-                  int has_background, uint32_t background) {
-    if (n_vertices < 3 || n_vertices > 8) return -1;
-    canvas c = {pixels, pitch, width, height, {mask[0], mask[1], mask[2]}, {shift[0], shift[1], shift[2]}};
+ * coordinates (pygame's truncation already applied); colors and background: mapped. Rows above `top` are left
+ * as they were, and the lines are still clipped to the whole canvas, as SDL_gfx clips them. */
+int draw_polygons(uint32_t *pixels, int pitch, int width, int height, int top, const uint32_t *mask,
+                  const uint32_t *shift, const int16_t *vx, const int16_t *vy, int n_polygons, int n_vertices,
+                  const uint32_t *colors, int has_background, uint32_t background) {
+    if (n_vertices < 3 || n_vertices > 8 || top < 0 || top > height) return -1;
+    canvas c = {pixels, pitch, width, height, top, {mask[0], mask[1], mask[2]}, {shift[0], shift[1], shift[2]}};
     span_table t;
     int status = find_spans(&c, vx, vy, n_polygons, n_vertices, &t);
     if (status == 0 && has_background) status = fill_background(&c, &t, n_polygons, background);
@@ -350,8 +368,8 @@ int row_is(const uint8_t *pixels, int pitch, int row, int width, uint32_t value)
  * row height-1-y above, so the 3 MB flip is never written.
  *
  * The arithmetic is that of pygame-ce's SSE2 filters (its default on x86 and, through sse2neon, on ARM): an X
- * pass over each row into a (dst_w x height) buffer, then a Y pass over that, in 16-bit lanes, one per
- * channel. Both count in units of 0x4000 per source pixel; a boundary pixel is split as (4 * value * counter)
+ * pass over each row into a (dst_w x height) image, then a Y pass over that, in 16-bit lanes, one per
+ * channel; here each row of the X pass goes to the Y pass as soon as it is done, which gives the same bytes. Both count in units of 0x4000 per source pixel; a boundary pixel is split as (4 * value * counter)
  * >> 16, and a finished sum is scaled by the reciprocal the same way, then saturated to a byte as
  * _mm_packus_epi16 does. Every row of the X pass runs the same schedule, so the boundaries are found once.
  * With SSE2 the lanes run in its registers, two rows at a time as pygame does; without it (or with
@@ -360,12 +378,6 @@ int row_is(const uint8_t *pixels, int pitch, int row, int width, uint32_t value)
  * Writes (dst_h, dst_w, 3) bytes of the channels at byte offsets rgb[0..2] of each pixel, what surfarray's
  * pixels3d reads. Returns 0, -1 where the sizes do not shrink both ways, -2 when out of memory.
  */
-#if defined(__SSE2__) && !defined(GFX_NO_SIMD)
-#include <emmintrin.h>
-#define GFX_SIMD 1
-#else
-#define GFX_SIMD 0
-#endif
 
 typedef struct {
     int dst_w;
@@ -386,6 +398,13 @@ static void shrink_x_rows(const schedule *s, const uint32_t *a, const uint32_t *
     __m128i zero = _mm_setzero_si128(), acc = zero, recip = _mm_set1_epi16((short)s->recip);
     int k = 0;
     for (int j = 0; j < s->dst_w; j++) {
+        /* four pixels of each row a load; the 16-bit sums wrap, so their order is free */
+        for (; k + 4 <= s->edge[j]; k += 4) {
+            __m128i va = _mm_loadu_si128((const __m128i *)(a + k)), vb = _mm_loadu_si128((const __m128i *)(b + k));
+            __m128i lo = _mm_unpacklo_epi32(va, vb), hi = _mm_unpackhi_epi32(va, vb);
+            acc = _mm_add_epi16(acc, _mm_add_epi16(_mm_unpacklo_epi8(lo, zero), _mm_unpackhi_epi8(lo, zero)));
+            acc = _mm_add_epi16(acc, _mm_add_epi16(_mm_unpacklo_epi8(hi, zero), _mm_unpackhi_epi8(hi, zero)));
+        }
         for (; k < s->edge[j]; k++) acc = _mm_add_epi16(acc, two_pixels(a, b, k));
         __m128i v = _mm_slli_epi16(two_pixels(a, b, k++), 2);
         __m128i d = _mm_add_epi16(_mm_mulhi_epu16(v, _mm_set1_epi16((short)s->take[j])), acc);
@@ -458,7 +477,7 @@ int smooth_flipped(const uint8_t *canvas, const uint8_t *band, int pitch, int wi
     int xspace = 0x4000 * width / dst_w, yspace = 0x4000 * height / dst_h;
     int *edge = malloc(sizeof(int) * (size_t)dst_w);
     uint32_t *take = malloc(sizeof(uint32_t) * 2 * (size_t)dst_w);
-    uint8_t *temp = malloc((size_t)dst_w * 4 * (size_t)height);
+    uint8_t *temp = malloc((size_t)dst_w * 4 * 2);
     uint16_t *acc = calloc((size_t)dst_w * 4, sizeof(uint16_t));
     uint8_t *line = malloc((size_t)dst_w * 4);
     int status = 0;
@@ -475,30 +494,33 @@ int smooth_flipped(const uint8_t *canvas, const uint8_t *band, int pitch, int wi
     }
     if (written != dst_w) { status = -1; goto done; }
 #define FRAME_ROW(y) ((const uint32_t *)((y) >= band_top ? band + (long)(y) * pitch : canvas + (long)(height - 1 - (y)) * pitch))
-#define TEMP_ROW(y) ((uint32_t *)(temp + (long)(y) * dst_w * 4))
-#if GFX_SIMD
-    for (int y = 0; y < height; y += 2) {
-        int y2 = y + 1 < height ? y + 1 : y;
-        shrink_x_rows(&s, FRAME_ROW(y), FRAME_ROW(y2), TEMP_ROW(y), TEMP_ROW(y2));
-    }
-#else
-    for (int y = 0; y < height; y++) shrink_x_row(&s, FRAME_ROW(y), TEMP_ROW(y));
-#endif
+#define TEMP_ROW(i) ((uint32_t *)(temp + (long)(i) * dst_w * 4))
+    /* Each source row's X pass is handed to the Y pass at once, so what it writes is still in L1 */
     int row = 0;
     uint32_t yrecip = (uint16_t)(0x40000000 / yspace);
     counter = yspace;
-    for (int y = 0; y < height && row < dst_h; y++) {
-        int finish = counter <= 0x4000;
-        shrink_y_row(temp + (long)y * dst_w * 4, acc, line, dst_w * 4, counter, finish, yrecip);
-        if (!finish) {
-            counter -= 0x4000;
-            continue;
+    for (int y = 0; y < height && row < dst_h;) {
+#if GFX_SIMD
+        int y2 = y + 1 < height ? y + 1 : y, rows = y2 - y + 1;
+        shrink_x_rows(&s, FRAME_ROW(y), FRAME_ROW(y2), TEMP_ROW(0), TEMP_ROW(1));
+#else
+        int rows = 1;
+        shrink_x_row(&s, FRAME_ROW(y), TEMP_ROW(0));
+#endif
+        for (int i = 0; i < rows && row < dst_h; i++) {
+            int finish = counter <= 0x4000;
+            shrink_y_row((const uint8_t *)TEMP_ROW(i), acc, line, dst_w * 4, counter, finish, yrecip);
+            if (!finish) {
+                counter -= 0x4000;
+                continue;
+            }
+            uint8_t *o = out + (long)row * dst_w * 3;
+            for (int j = 0; j < dst_w; j++)
+                for (int c = 0; c < 3; c++) o[3 * j + c] = line[4 * j + rgb[c]];
+            row++;
+            counter = yspace - (0x4000 - counter);
         }
-        uint8_t *o = out + (long)row * dst_w * 3;
-        for (int j = 0; j < dst_w; j++)
-            for (int c = 0; c < 3; c++) o[3 * j + c] = line[4 * j + rgb[c]];
-        row++;
-        counter = yspace - (0x4000 - counter);
+        y += rows;
     }
     if (row != dst_h) status = -1;
 done:

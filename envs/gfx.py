@@ -28,7 +28,7 @@ SAFE_COORDINATE = 8192
 
 def _declare(lib) -> None:
     p, i = ctypes.c_void_p, ctypes.c_int
-    lib.draw_polygons.argtypes = [p, i, i, i, p, p, p, p, i, i, p, i, ctypes.c_uint32]
+    lib.draw_polygons.argtypes = [p, i, i, i, i, p, p, p, p, i, i, p, i, ctypes.c_uint32]
     lib.cull.argtypes = [p, p, i, i, ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double, p]
     lib.copy_flipped.argtypes = [p, p, i, i, i]
     lib.copy_flipped.restype = None
@@ -73,11 +73,15 @@ def map_colors(surface: pygame.Surface, rgb: np.ndarray) -> np.ndarray:
     return out
 
 
-def draw_polygons(surface: pygame.Surface, x: np.ndarray, y: np.ndarray, rgb: np.ndarray, background=None) -> None:
+def draw_polygons(
+    surface: pygame.Surface, x: np.ndarray, y: np.ndarray, rgb: np.ndarray, background=None, top: int = 0
+) -> None:
     """Outline then fill each polygon, in order, as `gfxdraw.aapolygon` then `gfxdraw.filled_polygon` would.
 
     x, y: (k, n) float screen coordinates; rgb: (k, 3) integer colours. With `background`, an RGB colour, the
     surface is first filled with it as `surface.fill` would (the compiled path skips what the fills cover).
+    Rows above `top` may be left as they were, for a caller that covers them later: the compiled path skips
+    them, clipping the outlines to the whole surface still, as SDL_gfx does.
     """
     lib = native() if supports(surface) else None
     if lib is not None and len(x) and max(np.abs(x).max(), np.abs(y).max()) > SAFE_COORDINATE:
@@ -106,6 +110,7 @@ def draw_polygons(surface: pygame.Surface, x: np.ndarray, y: np.ndarray, rgb: np
         surface.get_pitch() // 4,
         width,
         height,
+        min(max(int(top), 0), height),
         masks.ctypes.data,
         shifts.ctypes.data,
         vx.ctypes.data,
@@ -144,6 +149,11 @@ def _pair(dst: pygame.Surface, src: pygame.Surface):
     if dst.get_pitch() != src.get_pitch() or dst.get_bitsize() != src.get_bitsize():
         return None
     return lib
+
+
+def pairable(dst: pygame.Surface, src: pygame.Surface) -> bool:
+    """Whether copy_flipped and smooth_flipped can read and write these two surfaces."""
+    return _pair(dst, src) is not None
 
 
 def copy_flipped(dst: pygame.Surface, src: pygame.Surface, first_row: int = 0) -> bool:

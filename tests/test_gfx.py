@@ -91,6 +91,27 @@ def test_polygons_match_gfxdraw(native, kind):
         assert len(diff) == 0, f"{kind} case {case}: {len(diff)} pixels differ, first at {diff[:3].tolist()}"
 
 
+@pytest.mark.parametrize("kind", ["large", "edges", "road"])
+def test_rows_above_top_are_left_as_they_were_and_the_rest_is_gfxdraws(native, kind):
+    """A polygon reaching across row `top` is clipped to the whole surface, as SDL_gfx clips it: below `top`
+    every pixel is gfxdraw's, and above it every pixel keeps its old value."""
+    rng, top = np.random.default_rng(3), 100
+    for case in range(6):
+        a, b = pair(rng, noisy=True)
+        before = pygame.surfarray.pixels2d(a).copy()
+        k = int(rng.integers(1, 40))
+        x, y = polygons(kind, rng, k)
+        rgb = rng.integers(0, 256, (k, 3))
+        background = rng.uniform(0, 256, 3) if case % 2 else None
+        gfx.draw_polygons(a, x, y, rgb, background, top=top)
+        if background is not None:
+            b.fill(background)
+        reference(b, x, y, rgb)
+        got, want = pygame.surfarray.pixels2d(a), pygame.surfarray.pixels2d(b)
+        assert np.array_equal(got[:, top:], want[:, top:]), f"{kind} case {case}: differs below top"
+        assert np.array_equal(got[:, :top], before[:, :top]), f"{kind} case {case}: a row above top was written"
+
+
 def test_far_coordinates_take_pygames_path(native, monkeypatch):
     """Beyond SAFE_COORDINATE SDL_gfx's int arithmetic can overflow, so those frames go to pygame."""
     calls, fill = [], gfxdraw.filled_polygon

@@ -78,8 +78,9 @@ def scaled_pixels(obs: torch.Tensor, center: float = 0.0) -> torch.Tensor:
     """uint8 frames in [0, 255] -> float pixels in [-center, 1 - center], channels-last.
 
     oneDNN's convolutions, and above all their backward, run faster on channels-last input on CPU; the results
-    are the same up to float rounding (tests/test_model.py)."""
-    x = obs.contiguous(memory_format=torch.channels_last).float() / 255.0
+    are the same up to float rounding (tests/test_model.py). The bytes become floats before they are reordered:
+    torch reorders four-byte elements faster than single bytes, and the values are the same."""
+    x = obs.to(torch.float32, copy=True).contiguous(memory_format=torch.channels_last).div_(255.0)
     return x.sub_(center) if center else x
 
 

@@ -64,13 +64,22 @@ def supports(surface: pygame.Surface) -> bool:
     )
 
 
+_FORMATS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _format(surface: pygame.Surface) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The surface's (masks, shifts, losses) of R, G and B as uint32 arrays, built once per pixel format."""
+    key = (surface.get_masks(), surface.get_shifts(), surface.get_losses())
+    if key not in _FORMATS:
+        _FORMATS[key] = tuple(np.array(v[:3], dtype=np.uint32) for v in key)
+    return _FORMATS[key]
+
+
 def map_colors(surface: pygame.Surface, rgb: np.ndarray) -> np.ndarray:
     """(k, 3) colours as the surface's pixel values, as SDL_MapRGBA gives them (pygame truncates floats)."""
-    masks, shifts, losses = surface.get_masks(), surface.get_shifts(), surface.get_losses()
-    out = np.zeros(len(rgb), dtype=np.uint32)
-    for c in range(3):
-        out |= ((rgb[:, c].astype(np.int64).astype(np.uint32) >> losses[c]) << shifts[c]) & masks[c]
-    return out
+    masks, shifts, losses = _format(surface)
+    channels = ((np.asarray(rgb).astype(np.int64).astype(np.uint32) >> losses) << shifts) & masks
+    return channels[:, 0] | channels[:, 1] | channels[:, 2]
 
 
 def draw_polygons(
@@ -102,8 +111,7 @@ def draw_polygons(
     vy = np.ascontiguousarray(np.trunc(y).astype(np.int64).astype(np.int16))
     colors = map_colors(surface, np.asarray(rgb).reshape(-1, 3))
     fill = 0 if background is None else int(map_colors(surface, np.asarray([background], dtype=np.float64))[0])
-    masks = np.array(surface.get_masks()[:3], dtype=np.uint32)
-    shifts = np.array(surface.get_shifts()[:3], dtype=np.uint32)
+    masks, shifts, _ = _format(surface)
     width, height = surface.get_size()
     status = lib.draw_polygons(
         surface._pixels_address,

@@ -7,7 +7,9 @@
     python -m a3c.bench.worker --action-repeat 4 --algo a3c ddqn         # A3C's worker against Double DQN's
     python -m a3c.bench.worker --action-repeat 4 --sil-coef 0 1          # the cost of self-imitation
 
-All settings run one after another in this process, so their ratios are comparable.
+All settings run one after another in this process, so their ratios are comparable. Unless an option says
+otherwise, the worker is the default recipe's: self-imitation at --sil-coef 1 and gradients at the latest
+weights, as plain ./mpirun.sh chooses them at every worker count.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import os
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from a3c.auto import SIL_COEF
 
 
 def measure(
@@ -29,7 +33,7 @@ def measure(
 ) -> dict:
     import torch
 
-    from a3c import comm
+    from a3c import auto, comm
     from a3c.config import Config
     from a3c.native import keep_freed_memory
     from a3c.worker import Rollout
@@ -47,7 +51,11 @@ def measure(
             worker.collect()
     else:
         cfg = Config(
-            action_repeat=action_repeat, anchor_coef=anchor_coef, envs_per_worker=envs_per_worker, sil_coef=sil_coef
+            action_repeat=action_repeat,
+            anchor_coef=anchor_coef,
+            envs_per_worker=envs_per_worker,
+            sil_coef=sil_coef,
+            gradient_at=auto.GRADIENT_AT,
         )
         worker = Rollout(cfg, rank=1)
         while worker.sil and not worker.sil.sampleable():  # self-imitation draws from ended episodes only
@@ -94,16 +102,58 @@ def measure(
     }
 
 
-def parts(action_repeat: int, seconds: float) -> dict:
+def network_flops(model, obs_shape) -> tuple[float, float]:
+    """(FLOPs of one forward pass on one observation, FLOPs of its first layer), counting a multiply-add as
+    two, from the conv and linear layers' shapes: the first layer's share matters because backward needs no
+    gradient for the pixels."""
+    import torch
+
+    counts = []
+
+    def count(layer, inputs, out):
+        per_output = layer.weight[0].numel()  # in_channels * kernel area, or in_features
+        counts.append(2.0 * out.numel() * per_output)
+
+    hooks = [
+        m.register_forward_hook(count) for m in model.modules() if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))
+    ]
+    try:
+        with torch.no_grad():
+            model(torch.zeros((1, *obs_shape), dtype=torch.uint8))
+    finally:
+        for h in hooks:
+            h.remove()
+    return sum(counts), counts[0]
+
+
+def matmul_rate(seconds: float) -> float:
+    """FLOP/s of one thread's float32 matrix products of 512 x 512 on this core: what the network's layers
+    could run at if nothing but arithmetic counted."""
+    import torch
+
+    a, b = torch.rand(512, 512), torch.rand(512, 512)
+    out, calls = torch.empty(512, 512), 0
+    torch.mm(a, b, out=out)
+    start = time.process_time()
+    while time.process_time() - start < seconds:
+        torch.mm(a, b, out=out)
+        calls += 1
+    return 2 * 512**3 * calls / (time.process_time() - start)
+
+
+def parts(action_repeat: int, seconds: float, sil_coef: float) -> dict:
     """What one agent step of a worker is made of, each part timed alone in this process, in CPU seconds:
     `physics`, a frame simulated and not drawn; `draw`, a drawn frame over and above its physics; `act`, the
     network's forward on one observation and the sampled action; `learn`, the gradient of one rollout (forward
-    and backward over its n_steps + 1 observations, the returns, the loss), per agent step. `limit` is the
-    frames/s per core of a worker that spent nothing else: action_repeat frames for action_repeat physics
-    frames, one drawing, one act and one agent step's share of learning."""
+    and backward over its n_steps + 1 observations and, with sil_coef, the self-imitation batch; the returns,
+    the loss), per agent step. `limit` is the frames/s per core of a worker that spent nothing else:
+    action_repeat frames for action_repeat physics frames, one drawing, one act and one agent step's share of
+    learning. `flops` is the network's arithmetic per agent step, `rate` this core's matrix-product FLOP/s,
+    and `floor` the frames/s allowed by the physics, the drawing and that arithmetic at that rate."""
     import numpy as np
     import torch
 
+    from a3c import auto
     from a3c.config import Config
     from a3c.model import sample_action
     from a3c.native import keep_freed_memory
@@ -120,7 +170,7 @@ def parts(action_repeat: int, seconds: float) -> dict:
     physics = 1 / frames_per_second(undrawn, 1, max(200, int(1000 * seconds)), fast=True)
     draw = 1 / frames_per_second(FastCarRacing(action_repeat=1), 1, max(20, int(75 * seconds)), fast=True) - physics
 
-    cfg = Config(action_repeat=action_repeat, sil_coef=0.0)
+    cfg = Config(action_repeat=action_repeat, sil_coef=sil_coef, gradient_at=auto.GRADIENT_AT)
     worker = Rollout(cfg, rank=1)
     obs = torch.from_numpy(np.ascontiguousarray(worker.obs[0][None]))
     calls, start = 0, time.process_time()
@@ -129,6 +179,8 @@ def parts(action_repeat: int, seconds: float) -> dict:
             sample_action(worker.model(obs)[0])
         calls += 1
     act = (time.process_time() - start) / calls
+    while worker.sil and not worker.sil.sampleable():
+        worker.gradient(worker.collect()[0])
     rollouts = [worker.collect() for _ in range(5)]
     steps, done, start = 0, 0, time.process_time()
     while time.process_time() - start < seconds / 4:
@@ -137,7 +189,22 @@ def parts(action_repeat: int, seconds: float) -> dict:
         steps, done = steps + sum(len(s.actions) for s in segments), done + 1
     learn = (time.process_time() - start) / steps
     step = action_repeat * physics + draw + act + learn
-    return {"physics": physics, "draw": draw, "act": act, "learn": learn, "limit": action_repeat / step}
+    forward, first = network_flops(worker.model, worker.obs[0].shape)
+    per_sample = 3 * forward - first  # forward, and backward's two products a layer but one in the first
+    n = cfg.n_steps
+    flops = forward + per_sample * ((n + 1) / n + (cfg.sil_batch / n if sil_coef > 0 else 0.0))
+    rate = matmul_rate(seconds / 8)
+    floor = action_repeat / (action_repeat * physics + draw + flops / rate)
+    return {
+        "physics": physics,
+        "draw": draw,
+        "act": act,
+        "learn": learn,
+        "limit": action_repeat / step,
+        "flops": flops,
+        "rate": rate,
+        "floor": floor,
+    }
 
 
 def main(argv=None) -> int:
@@ -147,13 +214,16 @@ def main(argv=None) -> int:
     p.add_argument("--anchor-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
     p.add_argument("--envs-per-worker", type=int, nargs="+", default=[1], help="each value is one setting")
     p.add_argument("--algo", nargs="+", default=["a3c"], choices=["a3c", "ddqn"], help="each value is one setting")
-    p.add_argument("--sil-coef", type=float, nargs="+", default=[0.0], help="each value is one setting")
+    p.add_argument(
+        "--sil-coef", type=float, nargs="+", default=None, help=f"each value is one setting (default {SIL_COEF:g})"
+    )
     p.add_argument("--limits", action="store_true", help="also time each part of a step alone, and their sum")
     args = p.parse_args(argv)
     if min(args.envs_per_worker) < 1:
         p.error(f"--envs-per-worker must be at least 1, got {min(args.envs_per_worker)}")
-    if "ddqn" in args.algo and (args.anchor_coef != [0.0] or args.envs_per_worker != [1] or args.sil_coef != [0.0]):
+    if "ddqn" in args.algo and (args.anchor_coef != [0.0] or args.envs_per_worker != [1] or args.sil_coef is not None):
         p.error("--anchor-coef, --envs-per-worker and --sil-coef are A3C's: measure them without --algo ddqn")
+    args.sil_coef = args.sil_coef or [SIL_COEF]
     if min(args.sil_coef) < 0:
         p.error(f"--sil-coef must be >= 0, got {min(args.sil_coef)}")
     print(
@@ -173,12 +243,22 @@ def main(argv=None) -> int:
                             flush=True,
                         )
         if args.limits:
-            q = parts(k, args.seconds)
+            q = parts(k, args.seconds, args.sil_coef[-1])
             ms = {name: f"{1000 * q[name]:.3f}" for name in ("physics", "draw", "act", "learn")}
             print(
                 f"{'':>6} parts, ms per frame or step: physics {ms['physics']} x {k}, draw {ms['draw']}, "
-                f"act {ms['act']}, learn {ms['learn']}: at most {q['limit']:.0f} frames/s; the worker ran at "
-                f"{r['frames_per_s'] / q['limit']:.0%} of it",
+                f"act {ms['act']}, learn {ms['learn']} (sil {args.sil_coef[-1]:g}): at most {q['limit']:.0f} "
+                f"frames/s; the last setting ran at {r['frames_per_s'] / q['limit']:.0%} of it",
+                flush=True,
+            )
+            network = q["flops"] / q["rate"]
+            print(
+                f"{'':>6} limits per core: physics alone {1 / q['physics']:.0f} frames/s; with one drawn frame "
+                f"an agent step {k / (k * q['physics'] + q['draw']):.0f}; the network's "
+                f"{q['flops'] / 1e6:.1f} MFLOP an agent step at this core's {q['rate'] / 1e9:.1f} GFLOP/s of "
+                f"matrix products alone {k / network:.0f}; all three {q['floor']:.0f}. The last setting ran at "
+                f"{r['frames_per_s'] / q['floor']:.0%} of it; its act and learn at "
+                f"{network / (q['act'] + q['learn']):.0%} of that rate",
                 flush=True,
             )
     return 0

@@ -207,6 +207,11 @@ def parts(action_repeat: int, seconds: float, sil_coef: float) -> dict:
     }
 
 
+def ran(result: dict | None, limit: float) -> str:
+    """How near the measured worker of the parts' setting (one env, no anchor) came to a limit."""
+    return "" if result is None else f"; the worker with one env ran at {result['frames_per_s'] / limit:.0%} of it"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="a3c.bench.worker", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=20.0, help="seconds per setting")
@@ -231,11 +236,14 @@ def main(argv=None) -> int:
         f"{'grad':>6}"
     )
     for k in args.action_repeat:
+        single = None
         for algo in args.algo:
             for coef in args.anchor_coef:
                 for count in args.envs_per_worker:
                     for sil in args.sil_coef:  # only A3C's: --algo ddqn with it is refused above
                         r = measure(k, args.seconds, coef, count, algo, sil)
+                        if count == 1 and algo == "a3c" and coef == 0 and sil == args.sil_coef[-1]:
+                            single = r  # the setting the parts below describe
                         print(
                             f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {sil:>4g} {r['frames_per_s']:9.1f} "
                             f"{100 * r['env_share']:5.1f}% {100 * r['forward_share']:5.1f}% "
@@ -248,7 +256,7 @@ def main(argv=None) -> int:
             print(
                 f"{'':>6} parts, ms per frame or step: physics {ms['physics']} x {k}, draw {ms['draw']}, "
                 f"act {ms['act']}, learn {ms['learn']} (sil {args.sil_coef[-1]:g}): at most {q['limit']:.0f} "
-                f"frames/s; the last setting ran at {r['frames_per_s'] / q['limit']:.0%} of it",
+                f"frames/s{ran(single, q['limit'])}",
                 flush=True,
             )
             network = q["flops"] / q["rate"]
@@ -256,9 +264,8 @@ def main(argv=None) -> int:
                 f"{'':>6} limits per core: physics alone {1 / q['physics']:.0f} frames/s; with one drawn frame "
                 f"an agent step {k / (k * q['physics'] + q['draw']):.0f}; the network's "
                 f"{q['flops'] / 1e6:.1f} MFLOP an agent step at this core's {q['rate'] / 1e9:.1f} GFLOP/s of "
-                f"matrix products alone {k / network:.0f}; all three {q['floor']:.0f}. The last setting ran at "
-                f"{r['frames_per_s'] / q['floor']:.0%} of it; its act and learn at "
-                f"{network / (q['act'] + q['learn']):.0%} of that rate",
+                f"matrix products alone {k / network:.0f}; all three {q['floor']:.0f}{ran(single, q['floor'])}; "
+                f"act and learn at {network / (q['act'] + q['learn']):.0%} of that rate",
                 flush=True,
             )
     return 0

@@ -81,6 +81,8 @@ for r in range(args.rounds):
 calls = args.rounds * len(frames)
 print(f"{len(frames)} frames of the reference model's driving, {args.rounds} rounds, builds alternating by frame")
 for i, name in enumerate(("old", "new")):
-    print(f"{name}: draw_polygons {spent[i, 0] / calls / 1e3:6.1f} us, smooth_flipped {spent[i, 1] / calls / 1e3:6.1f} us")
+    print(
+        f"{name}: draw_polygons {spent[i, 0] / calls / 1e3:6.1f} us, smooth_flipped {spent[i, 1] / calls / 1e3:6.1f} us"
+    )
 d, s = spent[1] / spent[0]
 print(f"new / old: draw_polygons {d:.3f}, smooth_flipped {s:.3f}, both {spent[1].sum() / spent[0].sum():.3f}")

@@ -32,7 +32,9 @@ def test_the_parts_of_a_step_bound_the_worker(capsys):
     assert worker.main(["--seconds", "0.8", "--action-repeat", "4", "--sil-coef", "0", "--limits"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert re.search(r"at most \d+ frames/s; the worker with one env ran at \d+% of it", lines[-2]), lines[-2]
-    assert re.search(r"all three \d+; the worker with one env ran at \d+% of it; act and learn at \d+% of that rate", lines[-1]), lines[-1]
+    assert re.search(
+        r"all three \d+; the worker with one env ran at \d+% of it; act and learn at \d+% of that rate", lines[-1]
+    ), lines[-1]
 
 
 def test_self_imitation_is_measured_once_its_memory_can_be_drawn_from():

@@ -90,7 +90,9 @@ for r in range(args.rounds + 1):  # round 0 warms both up and is not counted
 
 
 def commit(root: Path) -> str:
-    out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    out = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], check=False, capture_output=True, text=True
+    )
     return out.stdout.strip() or root.name
 
 

@@ -76,7 +76,9 @@ def test_on_the_doorbell_rank_0_wakes_a_few_times_a_gradient_where_polling_wakes
     wakeups = {}
     for wake in ("doorbell", "poll"):
         run_dir = tmp_path / wake
-        args = f"--total-frames 2400 --run-dir {run_dir} --seed 3 --wake {wake}".split()
+        # a poll of 0.2 ms: polling's wake-ups grow with the time between messages, which shrinks as the workers
+        # get faster, while the doorbell's do not; at 1 ms a fast machine brings the two within a factor of 4
+        args = f"--total-frames 2400 --run-dir {run_dir} --seed 3 --wake {wake} --poll-interval 0.0002".split()
         result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
         assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
         summary = json.loads((run_dir / "summary.json").read_text())

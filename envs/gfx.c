@@ -414,6 +414,58 @@ static void shrink_x_rows(const schedule *s, const uint32_t *a, const uint32_t *
         db[j] = (uint32_t)_mm_cvtsi128_si32(_mm_srli_si128(d, 4));
     }
 }
+
+#if (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__)) && !defined(GFX_NO_AVX2)
+/* shrink_x_rows for four rows at once where the CPU has AVX2, chosen at run time: rows a and b fill each
+ * 256-bit register's low 128 bits exactly as the SSE2 pass fills its register, rows c and d the high 128 bits,
+ * and every operation here works within 128-bit halves, so each pair gets the SSE2 pass's arithmetic. */
+#include <immintrin.h>
+#define GFX_AVX2 1
+
+__attribute__((target("avx2"))) static __m256i four_pixels(const uint32_t *a, const uint32_t *b, const uint32_t *c,
+                                                           const uint32_t *d, int k) {
+    __m128i ab = _mm_unpacklo_epi32(_mm_cvtsi32_si128((int)a[k]), _mm_cvtsi32_si128((int)b[k]));
+    __m128i cd = _mm_unpacklo_epi32(_mm_cvtsi32_si128((int)c[k]), _mm_cvtsi32_si128((int)d[k]));
+    return _mm256_unpacklo_epi8(_mm256_set_m128i(cd, ab), _mm256_setzero_si256());
+}
+
+__attribute__((target("avx2"))) static void shrink_x_rows4(const schedule *s, const uint32_t *const *src,
+                                                           uint32_t *const *dst) {
+    const uint32_t *a = src[0], *b = src[1], *c = src[2], *d = src[3];
+    __m256i zero = _mm256_setzero_si256(), acc = zero, recip = _mm256_set1_epi16((short)s->recip);
+    int k = 0;
+    for (int j = 0; j < s->dst_w; j++) {
+        for (; k + 4 <= s->edge[j]; k += 4) {
+            __m128i va = _mm_loadu_si128((const __m128i *)(a + k)), vb = _mm_loadu_si128((const __m128i *)(b + k));
+            __m128i vc = _mm_loadu_si128((const __m128i *)(c + k)), vd = _mm_loadu_si128((const __m128i *)(d + k));
+            __m256i lo = _mm256_set_m128i(_mm_unpacklo_epi32(vc, vd), _mm_unpacklo_epi32(va, vb));
+            __m256i hi = _mm256_set_m128i(_mm_unpackhi_epi32(vc, vd), _mm_unpackhi_epi32(va, vb));
+            acc = _mm256_add_epi16(acc, _mm256_add_epi16(_mm256_unpacklo_epi8(lo, zero), _mm256_unpackhi_epi8(lo, zero)));
+            acc = _mm256_add_epi16(acc, _mm256_add_epi16(_mm256_unpacklo_epi8(hi, zero), _mm256_unpackhi_epi8(hi, zero)));
+        }
+        for (; k < s->edge[j]; k++) acc = _mm256_add_epi16(acc, four_pixels(a, b, c, d, k));
+        __m256i v = _mm256_slli_epi16(four_pixels(a, b, c, d, k++), 2);
+        __m256i out = _mm256_add_epi16(_mm256_mulhi_epu16(v, _mm256_set1_epi16((short)s->take[j])), acc);
+        acc = _mm256_mulhi_epu16(v, _mm256_set1_epi16((short)s->keep[j]));
+        out = _mm256_packus_epi16(_mm256_mulhi_epu16(out, recip), zero);
+        dst[0][j] = (uint32_t)_mm256_extract_epi32(out, 0);
+        dst[1][j] = (uint32_t)_mm256_extract_epi32(out, 1);
+        dst[2][j] = (uint32_t)_mm256_extract_epi32(out, 4);
+        dst[3][j] = (uint32_t)_mm256_extract_epi32(out, 5);
+    }
+}
+
+static int have_avx2(void) {
+    static int known = -1;
+    if (known < 0) {
+        __builtin_cpu_init();
+        known = __builtin_cpu_supports("avx2") ? 1 : 0;
+    }
+    return known;
+}
+#else
+#define GFX_AVX2 0
+#endif
 #else
 static void shrink_x_row(const schedule *s, const uint32_t *src, uint32_t *dst) {
     uint32_t even = 0, odd = 0; /* the lanes of bytes 0 and 2, and of 1 and 3, 16 bits each */
@@ -477,7 +529,7 @@ int smooth_flipped(const uint8_t *canvas, const uint8_t *band, int pitch, int wi
     int xspace = 0x4000 * width / dst_w, yspace = 0x4000 * height / dst_h;
     int *edge = malloc(sizeof(int) * (size_t)dst_w);
     uint32_t *take = malloc(sizeof(uint32_t) * 2 * (size_t)dst_w);
-    uint8_t *temp = malloc((size_t)dst_w * 4 * 2);
+    uint8_t *temp = malloc((size_t)dst_w * 4 * 4);
     uint16_t *acc = calloc((size_t)dst_w * 4, sizeof(uint16_t));
     uint8_t *line = malloc((size_t)dst_w * 4);
     int status = 0;
@@ -501,8 +553,20 @@ int smooth_flipped(const uint8_t *canvas, const uint8_t *band, int pitch, int wi
     counter = yspace;
     for (int y = 0; y < height && row < dst_h;) {
 #if GFX_SIMD
-        int y2 = y + 1 < height ? y + 1 : y, rows = y2 - y + 1;
-        shrink_x_rows(&s, FRAME_ROW(y), FRAME_ROW(y2), TEMP_ROW(0), TEMP_ROW(1));
+        int rows;
+#if GFX_AVX2
+        if (y + 4 <= height && have_avx2()) {
+            const uint32_t *src[4] = {FRAME_ROW(y), FRAME_ROW(y + 1), FRAME_ROW(y + 2), FRAME_ROW(y + 3)};
+            uint32_t *dst[4] = {TEMP_ROW(0), TEMP_ROW(1), TEMP_ROW(2), TEMP_ROW(3)};
+            shrink_x_rows4(&s, src, dst);
+            rows = 4;
+        } else
+#endif
+        {
+            int y2 = y + 1 < height ? y + 1 : y;
+            rows = y2 - y + 1;
+            shrink_x_rows(&s, FRAME_ROW(y), FRAME_ROW(y2), TEMP_ROW(0), TEMP_ROW(1));
+        }
 #else
         int rows = 1;
         shrink_x_row(&s, FRAME_ROW(y), TEMP_ROW(0));

@@ -6,7 +6,7 @@ The cases aim at the branches of SDL_gfx's arithmetic: clipping on each side (it
 endpoints), horizontal, vertical and 45-degree edges, slivers, polygons larger than the window, negative
 fractional coordinates (truncated toward zero), anti-aliased edges blended over random backgrounds, and the
 background fill that skips what the polygons cover. The flipped downscale is checked against pygame's own
-flip, blit and smoothscale, with and without SIMD.
+flip, blit and smoothscale, with AVX2, with SSE2 alone and without SIMD.
 """
 
 from __future__ import annotations
@@ -157,14 +157,17 @@ def flipped_smoothscale(canvas, band, top, size):
     return np.transpose(np.array(pygame.surfarray.pixels3d(pygame.transform.smoothscale(frame, size))), (1, 0, 2))
 
 
-@pytest.mark.parametrize("simd", [True, False])
+@pytest.mark.parametrize("simd", ["best", "sse2", "none"])
 def test_flipped_smoothscale_is_pygames(native, simd, monkeypatch):
-    if not simd:  # the lane-at-a-time path, for machines without SSE2
+    """best: four rows at a time with AVX2 where the CPU has it (pairs of rows for what is left over); sse2:
+    pairs of rows, as on CPUs without AVX2; none: one lane at a time, for machines without SSE2."""
+    if simd != "best":
         from a3c import native as native_build
 
-        scalar = native_build.load(gfx.SOURCE, [*gfx._FLAGS, "-DGFX_NO_SIMD"])
-        gfx._declare(scalar)
-        monkeypatch.setattr(gfx, "native", lambda: scalar)
+        flag = "-DGFX_NO_AVX2" if simd == "sse2" else "-DGFX_NO_SIMD"
+        other = native_build.load(gfx.SOURCE, [*gfx._FLAGS, flag])
+        gfx._declare(other)
+        monkeypatch.setattr(gfx, "native", lambda: other)
     rng = np.random.default_rng(5)
     # CarRacing's 1000x800 to 96x96, other ratios, an odd height (the SIMD pass takes rows in pairs), and
     # sizes one pixel short of a copy

@@ -5,8 +5,9 @@
 
 Frames are env frames (a step at action repeat 4 is 4 frames), counted per CPU-second of this process, which
 is frames/s per core and does not drop when other processes share the core. Every env drives the same
-scripted actions from the same seeds, and all are timed in this one process, one after another. The stock env at repeat k is gymnasium's RepeatAction around CarRacing, which is
-how an agent without FastCarRacing would run it.
+scripted actions from the same seeds, and the stock and fast envs take turns in this one process, a few hundred
+frames each, so that a machine whose speed drifts from minute to minute slows both alike. The stock env at
+repeat k is gymnasium's RepeatAction around CarRacing, which is how an agent without FastCarRacing would run it.
 
 The scripted actions leave the road within seconds, and grass is cheap to draw. With `--driver`, a trained
 policy first drives FastCarRacing (untimed) and its actions, frame by frame, are then replayed into both envs
@@ -38,18 +39,34 @@ def actions(n: int, seed: int = 0) -> np.ndarray:
     return np.stack([steer, np.full(n, 0.6), np.zeros(n)], axis=1).astype(np.float32)
 
 
+class Scripted:
+    """envs.bench's scripted drive in one env, run a chunk at a time: `run(n)` steps on for at least n frames
+    (or to the end of the plan) and returns the CPU seconds it took."""
+
+    def __init__(self, env, k: int, frames: int, fast: bool):
+        self.env, self.k, self.fast, self.plan = env, k, fast, actions(frames)
+        self.done, self.episode = 0, 0
+        env.reset(seed=0)
+
+    def run(self, n: int) -> float:
+        start, stop = time.process_time(), min(self.done + n, len(self.plan))
+        while self.done < stop:
+            _, _, terminated, truncated, info = self.env.step(self.plan[self.done])
+            self.done += info["frames"] if self.fast else self.k  # RepeatAction only ends early at an episode end
+            if terminated or truncated:
+                self.episode += 1
+                self.env.reset(seed=self.episode)
+        return time.process_time() - start
+
+    def finished(self) -> bool:
+        return self.done >= len(self.plan)
+
+
 def frames_per_second(env, k: int, frames: int, fast: bool) -> float:
-    plan = actions(frames)
-    env.reset(seed=0)
-    done, episode = 0, 0
-    start = time.process_time()
-    while done < frames:
-        _, _, terminated, truncated, info = env.step(plan[done])
-        done += info["frames"] if fast else k  # RepeatAction only ends early at an episode end
-        if terminated or truncated:
-            episode += 1
-            env.reset(seed=episode)
-    return done / (time.process_time() - start)
+    """One env alone: frames per CPU-second of the scripted drive."""
+    run = Scripted(env, k, frames, fast)
+    seconds = run.run(frames)
+    return run.done / seconds
 
 
 def driven(checkpoint, frames: int, seed: int = 0) -> tuple[int, list[tuple[int, np.ndarray]]]:
@@ -81,19 +98,50 @@ def driven(checkpoint, frames: int, seed: int = 0) -> tuple[int, list[tuple[int,
     return cfg.action_repeat, episodes
 
 
+class Replay:
+    """Recorded episodes replayed into one env, k frames a step, a chunk at a time as Scripted runs: `run(n)`
+    returns its CPU seconds; `frames` and `reward` so far."""
+
+    def __init__(self, env, k: int, episodes, fast: bool):
+        self.env, self.k, self.fast, self.episodes = env, k, fast, list(episodes)
+        self.frames, self.reward, self.at, self.t = 0, 0.0, 0, None
+
+    def run(self, n: int) -> float:
+        start, stop = time.process_time(), self.frames + n
+        while self.frames < stop and self.at < len(self.episodes):
+            seed, played = self.episodes[self.at]
+            if self.t is None:
+                self.env.reset(seed=seed)
+                self.t = 0
+            _, reward, terminated, truncated, info = self.env.step(played[self.t])
+            self.frames += info["frames"] if self.fast else min(self.k, len(played) - self.t)
+            self.reward += float(reward)
+            self.t += self.k
+            if terminated or truncated or self.t >= len(played):
+                self.at, self.t = self.at + 1, None
+        return time.process_time() - start
+
+    def finished(self) -> bool:
+        return self.at >= len(self.episodes)
+
+
 def replay(env, k: int, episodes, fast: bool) -> tuple[float, float]:
     """(frames per CPU-second of this process, total reward) replaying the recorded episodes, k frames a step."""
-    done, total = 0, 0.0
-    start = time.process_time()
-    for seed, played in episodes:
-        env.reset(seed=seed)
-        for t in range(0, len(played), k):
-            _, reward, terminated, truncated, info = env.step(played[t])
-            done += info["frames"] if fast else min(k, len(played) - t)
-            total += float(reward)
-            if terminated or truncated:
-                break
-    return done / (time.process_time() - start), total
+    run = Replay(env, k, episodes, fast)
+    seconds = run.run(sum(len(played) for _, played in episodes))
+    return run.frames / seconds, run.reward
+
+
+def side_by_side(runs, chunk: int = 250) -> list[float]:
+    """Frames per CPU-second of each run (Scripted or Replay objects over the same workload), taking turns
+    chunk frames at a time, the order reversed every turn, until all are finished."""
+    spent, turn = [0.0] * len(runs), 0
+    while not all(r.finished() for r in runs):
+        order = range(len(runs)) if turn % 2 == 0 else reversed(range(len(runs)))
+        for i in order:
+            spent[i] += runs[i].run(chunk)
+        turn += 1
+    return [(r.done if isinstance(r, Scripted) else r.frames) / s for r, s in zip(runs, spent)]
 
 
 def make(kind: str, k: int):
@@ -126,17 +174,18 @@ def main(argv=None) -> int:
     print(f"FastCarRacing draws its polygons with {drawing}")
     print(f"{'repeat':>6} {'stock fps':>10} {'fast fps':>10} {'ratio':>7}")
     for k in args.repeat:
-        stock = frames_per_second(make("stock", k), k, args.frames, fast=False)
-        fast = frames_per_second(make("fast", k), k, args.frames, fast=True)
+        stock, fast = side_by_side(
+            [Scripted(make(kind, k), k, args.frames, kind == "fast") for kind in ("stock", "fast")]
+        )
         print(f"{k:>6} {stock:10.0f} {fast:10.0f} {fast / stock:6.1f}x", flush=True)
     if args.driver is not None:
         k, episodes = driven(args.driver, args.frames)
         frames = sum(len(played) for _, played in episodes)
         print(f"\n{args.driver}'s driving, {len(episodes)} episodes, {frames} frames, at its repeat {k}:")
-        (stock, stock_reward), (fast, fast_reward) = (
-            replay(make(kind, k), k, episodes, kind == "fast") for kind in ("stock", "fast")
-        )
+        runs = [Replay(make(kind, k), k, episodes, kind == "fast") for kind in ("stock", "fast")]
+        stock, fast = side_by_side(runs)
         print(f"{k:>6} {stock:10.0f} {fast:10.0f} {fast / stock:6.1f}x", flush=True)
+        stock_reward, fast_reward = (r.reward for r in runs)
         if fast_reward != stock_reward:
             print(f"envs.bench: error: the replays diverged (reward {stock_reward} against {fast_reward})")
             return 1

@@ -39,3 +39,21 @@ def test_driver_must_be_a_checkpoint(capsys, tmp_path):
     with pytest.raises(SystemExit) as e:
         bench.main(["--driver", str(tmp_path / "missing.pt")])
     assert e.value.code == 2 and "--driver" in capsys.readouterr().err
+
+
+def test_taking_turns_in_chunks_drives_the_same_workload_as_one_run():
+    """side_by_side interleaves the envs a few hundred frames at a time; each env still drives the whole plan,
+    so its frames and its reward are those of a run in one go."""
+    frames = 600
+    alone = bench.Scripted(bench.make("fast", 4), 4, frames, fast=True)
+    alone.run(frames)
+    runs = [bench.Scripted(bench.make("fast", 4), 4, frames, fast=True) for _ in range(2)]
+    rates = bench.side_by_side(runs, chunk=100)
+    assert all(r.finished() and r.done == alone.done for r in runs) and all(rate > 0 for rate in rates)
+    episodes = [(0, bench.actions(200))]
+    whole = bench.Replay(bench.make("fast", 4), 4, episodes, fast=True)
+    whole.run(10_000)
+    parts = [bench.Replay(bench.make(kind, 4), 4, episodes, fast=kind == "fast") for kind in ("stock", "fast")]
+    bench.side_by_side(parts, chunk=40)
+    assert [p.frames for p in parts] == [whole.frames] * 2
+    assert [p.reward for p in parts] == [whole.reward] * 2

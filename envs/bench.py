@@ -45,28 +45,28 @@ class Scripted:
 
     def __init__(self, env, k: int, frames: int, fast: bool):
         self.env, self.k, self.fast, self.plan = env, k, fast, actions(frames)
-        self.done, self.episode = 0, 0
+        self.frames, self.episode = 0, 0
         env.reset(seed=0)
 
     def run(self, n: int) -> float:
-        start, stop = time.process_time(), min(self.done + n, len(self.plan))
-        while self.done < stop:
-            _, _, terminated, truncated, info = self.env.step(self.plan[self.done])
-            self.done += info["frames"] if self.fast else self.k  # RepeatAction only ends early at an episode end
+        start, stop = time.process_time(), min(self.frames + n, len(self.plan))
+        while self.frames < stop:
+            _, _, terminated, truncated, info = self.env.step(self.plan[self.frames])
+            self.frames += info["frames"] if self.fast else self.k  # RepeatAction only ends early at an episode end
             if terminated or truncated:
                 self.episode += 1
                 self.env.reset(seed=self.episode)
         return time.process_time() - start
 
     def finished(self) -> bool:
-        return self.done >= len(self.plan)
+        return self.frames >= len(self.plan)
 
 
 def frames_per_second(env, k: int, frames: int, fast: bool) -> float:
     """One env alone: frames per CPU-second of the scripted drive."""
     run = Scripted(env, k, frames, fast)
     seconds = run.run(frames)
-    return run.done / seconds
+    return run.frames / seconds
 
 
 def driven(checkpoint, frames: int, seed: int = 0) -> tuple[int, list[tuple[int, np.ndarray]]]:
@@ -141,7 +141,7 @@ def side_by_side(runs, chunk: int = 250) -> list[float]:
         for i in order:
             spent[i] += runs[i].run(chunk)
         turn += 1
-    return [(r.done if isinstance(r, Scripted) else r.frames) / s for r, s in zip(runs, spent)]
+    return [r.frames / s for r, s in zip(runs, spent)]
 
 
 def make(kind: str, k: int):

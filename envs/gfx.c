@@ -348,10 +348,9 @@ int cull(const double *x, const double *y, int n_polygons, int n_vertices, doubl
     return count;
 }
 
-/* Rows first..height-1 of pygame.transform.flip(src, False, True), into an existing surface of the same size
- * and pitch. */
-void copy_flipped(uint8_t *dst, const uint8_t *src, int pitch, int height, int first) {
-    for (int row = first; row < height; row++) memcpy(dst + (long)row * pitch, src + (long)(height - 1 - row) * pitch, pitch);
+/* pygame.transform.flip(src, False, True), into an existing surface of the same size and pitch. */
+void copy_flipped(uint8_t *dst, const uint8_t *src, int pitch, int height) {
+    for (int row = 0; row < height; row++) memcpy(dst + (long)row * pitch, src + (long)(height - 1 - row) * pitch, pitch);
 }
 
 /* Whether every pixel of one row is `value`. */

@@ -30,7 +30,7 @@ def _declare(lib) -> None:
     p, i = ctypes.c_void_p, ctypes.c_int
     lib.draw_polygons.argtypes = [p, i, i, i, i, p, p, p, p, i, i, p, i, ctypes.c_uint32]
     lib.cull.argtypes = [p, p, i, i, ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double, p]
-    lib.copy_flipped.argtypes = [p, p, i, i, i]
+    lib.copy_flipped.argtypes = [p, p, i, i]
     lib.copy_flipped.restype = None
     lib.row_is.argtypes = [p, i, i, i, ctypes.c_uint32]
     lib.smooth_flipped.argtypes = [p, p, i, i, i, i, p, i, i, p]
@@ -164,13 +164,13 @@ def pairable(dst: pygame.Surface, src: pygame.Surface) -> bool:
     return _pair(dst, src) is not None
 
 
-def copy_flipped(dst: pygame.Surface, src: pygame.Surface, first_row: int = 0) -> bool:
-    """dst's rows from first_row down become those of `pygame.transform.flip(src, False, True)`; False (nothing
+def copy_flipped(dst: pygame.Surface, src: pygame.Surface) -> bool:
+    """dst becomes `pygame.transform.flip(src, False, True)`; False (nothing
     done) where this cannot run."""
     lib = _pair(dst, src)
     if lib is None:
         return False
-    lib.copy_flipped(dst._pixels_address, src._pixels_address, src.get_pitch(), src.get_height(), first_row)
+    lib.copy_flipped(dst._pixels_address, src._pixels_address, src.get_pitch(), src.get_height())
     return True
 
 

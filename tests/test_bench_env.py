@@ -49,7 +49,7 @@ def test_taking_turns_in_chunks_drives_the_same_workload_as_one_run():
     alone.run(frames)
     runs = [bench.Scripted(bench.make("fast", 4), 4, frames, fast=True) for _ in range(2)]
     rates = bench.side_by_side(runs, chunk=100)
-    assert all(r.finished() and r.done == alone.done for r in runs) and all(rate > 0 for rate in rates)
+    assert all(r.finished() and r.frames == alone.frames for r in runs) and all(rate > 0 for rate in rates)
     episodes = [(0, bench.actions(200))]
     whole = bench.Replay(bench.make("fast", 4), 4, episodes, fast=True)
     whole.run(10_000)

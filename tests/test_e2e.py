@@ -76,15 +76,17 @@ def test_on_the_doorbell_rank_0_wakes_a_few_times_a_gradient_where_polling_wakes
     wakeups = {}
     for wake in ("doorbell", "poll"):
         run_dir = tmp_path / wake
-        # a poll of 0.2 ms: polling's wake-ups grow with the time between messages, which shrinks as the workers
-        # get faster, while the doorbell's do not; at 1 ms a fast machine brings the two within a factor of 4
-        args = f"--total-frames 2400 --run-dir {run_dir} --seed 3 --wake {wake} --poll-interval 0.0002".split()
+        # Polling's wake-ups grow with the time between a worker's messages, the doorbell's do not: they are one
+        # a message plus the polls while one is in transit, a fixed cost. Rollouts of 80 steps keep the time
+        # between messages long enough that a fast machine (or a slow transport) cannot bring the two close.
+        args = f"--total-frames 6400 --n-steps 80 --run-dir {run_dir} --seed 3 --wake {wake} --poll-interval 0.0002"
+        args = args.split()
         result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
         assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
         summary = json.loads((run_dir / "summary.json").read_text())
         assert summary["wake"] == wake and summary["gradients"] > 10
         wakeups[wake] = summary["master_wakeups_per_gradient"]
-    # Polling wakes every 1 ms through a rollout of tens of ms; the doorbell once per message plus its transit.
+    # Polling wakes every 0.2 ms through a rollout of about 100 ms; the doorbell once a message plus its transit.
     assert wakeups["doorbell"] < wakeups["poll"] / 4, wakeups
 
 

@@ -2,14 +2,16 @@
 
 Stock `step()` spends ~97% of its time drawing: it transforms all ~800 road and grass polygons one vertex at a
 time in Python (to throw ~95% of them away as off screen), loads a font, and draws a frame even when an action
-repeat discards it. This subclass keeps every line of stock physics and reward code, and produces the same
-pixels with less work:
+repeat discards it. This subclass keeps stock's physics and reward arithmetic, and produces the same pixels
+with less work:
 
 - frames inside an action repeat are simulated but not drawn, unless the episode ends on them;
 - polygons are transformed in numpy in stock's order of operations (bit-identical), culled with stock's own
   test plus a bounding-box test against the window, and drawn in stock's order in one call to envs/gfx.c,
   which redoes pygame's SDL_gfx arithmetic (or by pygame itself, where gfx.c cannot be built);
 - the car's vertices are transformed in numpy too, in Box2D's float32 and pygame's order (envs/car.py);
+- the car's wheel step is stock's line for line without numpy's scalar calls, in the same doubles
+  (envs/car_physics.py);
 - the background fill and the font are done once per frame or once per env, not per polygon;
 - the vertical flip and the downscale to 96x96 are one pass of envs/gfx.c, with pygame's smoothscale
   arithmetic, which reads the canvas bottom up: only the rows under the dashboard are copied flipped.
@@ -32,6 +34,7 @@ from gymnasium.envs.box2d.car_racing import CarRacing
 
 from envs import gfx
 from envs.car import CarDrawer
+from envs.car_physics import Car
 
 VERIFIED_GYMNASIUM = "1.4.0"
 # envs/gfx.c redoes the drawing arithmetic of the SDL_gfx built into this pygame
@@ -175,6 +178,8 @@ class FastCarRacing(CarRacing):
         return ok
 
     def step(self, action):
+        if type(self.car) is stock.Car:  # a new car at every reset: stock's physics without numpy's scalar calls
+            Car.adopt(self.car)
         if action is None:  # stock reset() draws its first frame through step(None): one frame, not counted
             return super().step(None)
         total, frames = 0.0, 0

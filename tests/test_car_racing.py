@@ -179,3 +179,47 @@ def test_compiled_culling_matches_numpys():
         expected = car_racing._visible_numpy(x, y)
         assert 0 < len(expected) < 300
         assert car_racing._visible(x, y).tolist() == expected.tolist()
+
+
+def physics_state(env) -> bytes:
+    """Every number the car's physics carries from frame to frame, as the bytes of float64s."""
+    car = env.car
+    values = [car.fuel_spent, len(car.particles)]
+    for body in car.drawlist:
+        values += [*body.position, body.angle, *body.linearVelocity, body.angularVelocity]
+    for w in car.wheels:
+        values += [w.omega, w.phase, w.gas, w.brake, w.steer, w.joint.motorSpeed, len(w.tiles)]
+    return np.array(values, dtype=np.float64).tobytes()
+
+
+def test_the_cars_physics_is_stocks_bit_for_bit():
+    """envs/car_physics.py redoes stock's wheel step without numpy's scalar calls. Driven hard enough to skid,
+    to lock the wheels and to brake softly, on the road and off it, every wheel and body stays stock's to the
+    bit, frame by frame: one different rounding would grow into a different pose within frames."""
+    stock, fast = CarRacing(), FastCarRacing()
+    rng = np.random.default_rng(5)
+    skids = locked = soft = grass = 0
+    for seed in (3, 8):
+        stock.reset(seed=seed)
+        fast.reset(seed=seed)
+        for t in range(400):
+            phase = (t // 40) % 4  # full gas and steering, then a locking brake, a soft one, and random driving
+            if phase == 0:
+                action = np.array([rng.choice([-1.0, 1.0]), 1.0, 0.0])
+            elif phase == 1:
+                action = np.array([0.0, 0.0, 0.95])
+            elif phase == 2:
+                action = np.array([rng.uniform(-1, 1), 0.3, 0.4])
+            else:
+                action = rng.uniform([-1, -0.5, 0], [1, 1.5, 1]).astype(np.float32)  # gas outside [0, 1] is clipped
+            expected, got = stock.step(action), fast.step(action)
+            assert physics_state(fast) == physics_state(stock), f"seed {seed}, frame {t}"
+            assert got[1] == expected[1] and np.array_equal(got[0], expected[0])
+            skids += any(w.skid_particle is not None for w in fast.car.wheels)
+            locked += action[2] >= 0.9
+            soft += 0 < action[2] < 0.9
+            grass += any(not w.tiles for w in fast.car.wheels)
+            if expected[2]:
+                break
+    assert type(fast.car).__module__ == "envs.car_physics"
+    assert skids > 20 and locked > 20 and soft > 20 and grass > 20, (skids, locked, soft, grass)

@@ -17,24 +17,6 @@ import pygame
 from gymnasium.envs.box2d import car_dynamics
 
 _WHITE_W = car_dynamics.WHEEL_W * car_dynamics.SIZE
-_WHITE_R = car_dynamics.WHEEL_R * car_dynamics.SIZE
-
-
-def _stripe(phase: float) -> np.ndarray | None:
-    """A wheel's white stripe in wheel coordinates, as stock computes it, or None where stock draws none."""
-    a1, a2 = phase, phase + 1.2
-    s1, s2, c1, c2 = math.sin(a1), math.sin(a2), math.cos(a1), math.cos(a2)
-    if s1 > 0 and s2 > 0:
-        return None
-    if s1 > 0:
-        c1 = np.sign(c1)
-    if s2 > 0:
-        c2 = np.sign(c2)
-    # Box2D takes the vertices as float32, as stock's `trans * v` converts them.
-    return np.array(
-        [(-_WHITE_W, _WHITE_R * c1), (_WHITE_W, _WHITE_R * c1), (_WHITE_W, _WHITE_R * c2), (-_WHITE_W, _WHITE_R * c2)],
-        dtype=np.float32,
-    )
 
 
 class CarDrawer:
@@ -43,42 +25,66 @@ class CarDrawer:
     def __init__(self, car):
         self.car = car
         self.bodies = list(car.drawlist)
-        # Every fixture's vertices in one array, each row tagged with its body, in stock's drawing order.
+        # Every fixture's vertices in one array, each row tagged with its body, in stock's drawing order, then
+        # four rows for each wheel's stripe, whose y is written every frame.
         fixtures = [
             (b, np.array(f.shape.vertices, dtype=np.float32)) for b, obj in enumerate(self.bodies) for f in obj.fixtures
         ]
-        self.local = np.concatenate([v for _, v in fixtures])
-        self.owner = np.concatenate([np.full(len(v), b) for b, v in fixtures])
-        self.sizes = [(b, len(v)) for b, v in fixtures]
         self.wheels = [b for b, obj in enumerate(self.bodies) if "phase" in obj.__dict__]
+        stripes = [np.array([(-_WHITE_W, 0), (_WHITE_W, 0), (_WHITE_W, 0), (-_WHITE_W, 0)], np.float32)] * len(
+            self.wheels
+        )
+        self.local = np.concatenate([v for _, v in fixtures] + stripes).T.copy()  # (2, vertices)
+        self.stripe_at = len(self.local[0]) - 4 * len(self.wheels)
+        owner = np.concatenate([np.full(len(v), b) for b, v in fixtures] + [np.full(4, b) for b in self.wheels])
+        self.owner = owner
+        self.sizes = [(b, len(v)) for b, v in fixtures]
+
+    def _stripe_ys(self) -> tuple[list[float], list[int]]:
+        """The stripes' y in wheel coordinates, four per wheel as stock computes them, and the wheels (by
+        position in `self.wheels`) that have one: stock draws none while both of its ends face away."""
+        ys, shown = [], []
+        for k, b in enumerate(self.wheels):
+            a1 = self.bodies[b].phase
+            a2 = a1 + 1.2
+            s1, s2, c1, c2 = math.sin(a1), math.sin(a2), math.cos(a1), math.cos(a2)
+            if s1 > 0 and s2 > 0:
+                ys += (0.0, 0.0, 0.0, 0.0)
+                continue
+            if s1 > 0:
+                c1 = np.sign(c1)
+            if s2 > 0:
+                c2 = np.sign(c2)
+            y1, y2 = car_dynamics.WHEEL_R * c1 * car_dynamics.SIZE, car_dynamics.WHEEL_R * c2 * car_dynamics.SIZE
+            ys += (y1, y1, y2, y2)
+            shown.append(k)
+        return ys, shown
 
     def polygons(self, zoom: float, translation, rotation: tuple[float, float]) -> list[tuple[list, list]]:
         """(colour, screen points) of every polygon stock's Car.draw fills, in its order, for a rotation
         (cos, sin) from `_rotation`."""
-        stripes = {b: _stripe(self.bodies[b].phase) for b in self.wheels}
-        stripes = {b: v for b, v in stripes.items() if v is not None}
-        local, owner = self.local, self.owner
-        if stripes:
-            local = np.concatenate([local, *stripes.values()])
-            owner = np.concatenate([owner, np.repeat(list(stripes), 4)])
-        # b2Mul(body.transform, v) for every vertex, in float32 as Box2D's C++ computes it
+        ys, shown = self._stripe_ys()
+        local = self.local
+        local[1, self.stripe_at :] = ys  # Box2D takes the vertices as float32, as stock's `trans * v` converts them
+        # b2Mul(body.transform, v) for every vertex, in float32 as Box2D's C++ computes it: x = c*vx - s*vy + px
+        # and y = s*vx + c*vy + py, as (c, s)*vx + (-s, c)*vy + (px, py); a - b and a + (-b) are the same bits.
         t = [b.transform for b in self.bodies]
-        pose = np.array([(x.q.c, x.q.s, x.position[0], x.position[1]) for x in t], dtype=np.float32)[owner]
-        c, s, px, py = pose.T
-        wx = ((c * local[:, 0] - s * local[:, 1]) + px).astype(np.float64)
-        wy = ((s * local[:, 0] + c * local[:, 1]) + py).astype(np.float64)
+        q, p = [x.q for x in t], [x.position for x in t]
+        c, s = [r.c for r in q], [r.s for r in q]
+        pose = np.array([c, s, [-v for v in s], c, [v.x for v in p], [v.y for v in p]], dtype=np.float32)[:, self.owner]
+        world = ((pose[0:2] * local[0] + pose[2:4] * local[1]) + pose[4:6]).astype(np.float64)
         cos, sin = rotation
-        x = ((cos * wx - sin * wy) * zoom + translation[0]).tolist()
-        y = ((sin * wx + cos * wy) * zoom + translation[1]).tolist()
+        turn = np.array([[cos], [sin]]) * world[0] + np.array([[-sin], [cos]]) * world[1]
+        x, y = (turn * zoom + np.array([[translation[0]], [translation[1]]])).tolist()
         points = list(zip(x, y))
         colors = [[int(c * 255) for c in obj.color] for obj in self.bodies]
-        stripe_at = {b: len(self.local) + 4 * k for k, b in enumerate(stripes)}
+        stripe_of = {self.wheels[k]: self.stripe_at + 4 * k for k in shown}
         out, at = [], 0
         for b, n in self.sizes:
             out.append((colors[b], points[at : at + n]))
             at += n
-            if b in stripe_at:  # stock draws a wheel's stripe right after the wheel's polygon
-                k = stripe_at[b]
+            k = stripe_of.get(b)
+            if k is not None:  # stock draws a wheel's stripe right after the wheel's polygon
                 out.append((list(car_dynamics.WHEEL_WHITE), points[k : k + 4]))
         return out
 

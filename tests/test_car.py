@@ -8,41 +8,21 @@ import Box2D
 import numpy as np
 import pygame
 import pytest
-from gymnasium.envs.box2d.car_dynamics import WHEEL_R, WHEEL_W, WHEEL_WHITE, Car
+from gymnasium.envs.box2d.car_dynamics import Car
 
 from envs.car import CarDrawer
 from envs.car_racing import _rotation
 
 
 def stock_polygons(car: Car, zoom, translation, angle) -> list[tuple[list, list]]:
-    """Car.draw's polygons, one vertex at a time through Box2D and pygame, as gymnasium writes them."""
-    from gymnasium.envs.box2d.car_dynamics import SIZE
-
+    """The polygons gymnasium's own Car.draw fills (one vertex at a time through Box2D and pygame), recorded."""
     out = []
-    for obj in car.drawlist:
-        for f in obj.fixtures:
-            trans = f.body.transform
-            path = [pygame.math.Vector2(tuple(trans * v)).rotate_rad(angle) for v in f.shape.vertices]
-            out.append(
-                (
-                    [int(c * 255) for c in obj.color],
-                    [(p[0] * zoom + translation[0], p[1] * zoom + translation[1]) for p in path],
-                )
-            )
-            if "phase" not in obj.__dict__:
-                continue
-            a1, a2 = obj.phase, obj.phase + 1.2
-            s1, s2, c1, c2 = math.sin(a1), math.sin(a2), math.cos(a1), math.cos(a2)
-            if s1 > 0 and s2 > 0:
-                continue
-            c1 = np.sign(c1) if s1 > 0 else c1
-            c2 = np.sign(c2) if s2 > 0 else c2
-            w, r = WHEEL_W * SIZE, WHEEL_R * SIZE
-            white = [(-w, r * c1), (w, r * c1), (w, r * c2), (-w, r * c2)]
-            path = [pygame.math.Vector2(tuple(trans * v)).rotate_rad(angle) for v in white]
-            out.append(
-                (list(WHEEL_WHITE), [(p[0] * zoom + translation[0], p[1] * zoom + translation[1]) for p in path])
-            )
+    fill = pygame.draw.polygon
+    pygame.draw.polygon = lambda surface, color, points: out.append((list(color), list(points)))
+    try:
+        car.draw(None, zoom, translation, angle, draw_particles=False)
+    finally:
+        pygame.draw.polygon = fill
     return out
 
 

@@ -286,7 +286,7 @@ class FastCarRacing(CarRacing):
             if self._font is None:
                 pygame.font.init()
                 self._font = pygame.font.Font(pygame.font.get_default_font(), 42)
-            if len(self._texts) > 256:
+            if len(self._texts) > 2048:  # more than every score an episode can show (-200 to 1000)
                 self._texts.clear()
             self._texts[score] = self._font.render(score, True, (255, 255, 255), (0, 0, 0))
         return self._texts[score]

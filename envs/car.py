@@ -3,7 +3,7 @@ computed in numpy.
 
 Stock transforms each of the car's ~40 vertices in Python, one Box2D and one pygame call per vertex, which
 costs more than the polygons' own filling. Here every vertex is transformed at once in stock's arithmetic:
-Box2D's body transform in float32, as its C++ computes it (tests/test_car_racing.py checks the coordinates
+Box2D's body transform in float32, as its C++ computes it (tests/test_car.py checks the coordinates
 against stock's, bit for bit), then the rotation, zoom and translation as `_project` does for the road. The
 polygons are still filled by pygame.draw.polygon, in stock's order and colours.
 """

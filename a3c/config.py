@@ -67,8 +67,9 @@ class Config:
     """random: every training episode draws its grass, road and background colours at random (CarRacing's
     domain_randomize), to learn features that do not depend on the look; evaluation is always on the stock
     colours"""
-    action_set: Literal["default", "stock5"] = "default"
-    """discrete actions: default = accelerate, brake, left, right; stock5 = gymnasium's discrete CarRacing set"""
+    action_set: Literal["default", "stock5", "graded"] = "default"
+    """discrete actions: default = accelerate, brake (0.8), left, right; stock5 = gymnasium's discrete CarRacing
+    set; graded = the default's four, then coast, half gas and a soft brake (0.3)"""
 
     # Algorithm
     algo: Literal["a3c", "ddqn"] = "a3c"

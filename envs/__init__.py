@@ -28,6 +28,16 @@ ACTION_SETS: dict[str, tuple[tuple[float, float, float], ...]] = {
     "default": ((0.0, 1.0, 0.0), (0.0, 0.0, 0.8), (-1.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
     # gymnasium's own continuous=False mapping: nothing, left, right, gas, brake
     "stock5": ((0.0, 0.0, 0.0), (-0.6, 0.0, 0.0), (0.6, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.0, 0.8)),
+    # the default's four, then ways to hold or shed speed short of the full brake: coast, half gas, a soft brake
+    "graded": (
+        (0.0, 1.0, 0.0),
+        (0.0, 0.0, 0.8),
+        (-1.0, 0.0, 0.0),
+        (1.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0),
+        (0.0, 0.5, 0.0),
+        (0.0, 0.0, 0.3),
+    ),
 }
 
 

@@ -18,6 +18,26 @@ def test_discrete_actions_map_to_the_default_set():
     np.testing.assert_array_equal(env.action(3), [1, 0, 0])  # right
 
 
+def test_the_graded_set_adds_coasting_half_gas_and_a_soft_brake_to_the_default():
+    graded = envs.ACTION_SETS["graded"]
+    assert graded[:4] == envs.ACTION_SETS["default"]  # a policy's first four logits mean what they meant
+    assert graded[4:] == ((0, 0, 0), (0, 0.5, 0), (0, 0, 0.3))
+    env = envs.make_env(envs.STOCK_ID, action_repeat=1, action_set="graded")()
+    assert env.action_space == gym.spaces.Discrete(7)
+    # After 100 frames of full gas down the first straight, 40 frames of each: the full brake sheds the most
+    # speed, then the soft brake, then coasting (its wheels still spin down), then half gas, then full gas.
+    speeds = {}
+    for a in (0, 1, 4, 5, 6):
+        env.reset(seed=2)
+        for _ in range(100):
+            env.step(0)
+        v0 = np.hypot(*env.unwrapped.car.hull.linearVelocity)
+        for _ in range(40):
+            env.step(a)
+        speeds[a] = np.hypot(*env.unwrapped.car.hull.linearVelocity) - v0
+    assert speeds[1] < speeds[6] < 0 < speeds[4] < speeds[5] < speeds[0], speeds
+
+
 def test_wrapped_env_sums_raw_rewards_of_the_stock_env():
     # 60 agent steps at action repeat 4 are 240 stock frames with the same action held.
     wrapped = envs.make_env(envs.STOCK_ID, action_repeat=4, frame_stack=4)()

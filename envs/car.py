@@ -31,13 +31,10 @@ class CarDrawer:
             (b, np.array(f.shape.vertices, dtype=np.float32)) for b, obj in enumerate(self.bodies) for f in obj.fixtures
         ]
         self.wheels = [b for b, obj in enumerate(self.bodies) if "phase" in obj.__dict__]
-        stripes = [np.array([(-_WHITE_W, 0), (_WHITE_W, 0), (_WHITE_W, 0), (-_WHITE_W, 0)], np.float32)] * len(
-            self.wheels
-        )
-        self.local = np.concatenate([v for _, v in fixtures] + stripes).T.copy()  # (2, vertices)
+        stripe = np.array([(-_WHITE_W, 0), (_WHITE_W, 0), (_WHITE_W, 0), (-_WHITE_W, 0)], np.float32)
+        self.local = np.concatenate([v for _, v in fixtures] + [stripe] * len(self.wheels)).T.copy()  # (2, vertices)
         self.stripe_at = len(self.local[0]) - 4 * len(self.wheels)
-        owner = np.concatenate([np.full(len(v), b) for b, v in fixtures] + [np.full(4, b) for b in self.wheels])
-        self.owner = owner
+        self.owner = np.concatenate([np.full(len(v), b) for b, v in fixtures] + [np.full(4, b) for b in self.wheels])
         self.sizes = [(b, len(v)) for b, v in fixtures]
 
     def _stripe_ys(self) -> tuple[list[float], list[int]]:

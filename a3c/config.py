@@ -67,6 +67,10 @@ class Config:
     """random: every training episode draws its grass, road and background colours at random (CarRacing's
     domain_randomize), to learn features that do not depend on the look; evaluation is always on the stock
     colours"""
+    stall_frames: int = 0
+    """training episodes end (truncated, bootstrapped from the critic) after this many env frames without a tile
+    visited for the first time, as when the car has turned round and drives back over visited road; 0: never.
+    Evaluation always plays the stock episode"""
     action_set: Literal["default", "stock5", "graded"] = "default"
     """discrete actions: default = accelerate, brake (0.8), left, right; stock5 = gymnasium's discrete CarRacing
     set; graded = the default's four, then coast, half gas and a soft brake (0.3)"""
@@ -356,6 +360,7 @@ PREDATED = {
     "sil_capacity": 50_000,
     "sil_value_coef": 0.01,
     "sil_priority": 0.6,
+    "stall_frames": 0,
 }
 
 

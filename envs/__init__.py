@@ -89,6 +89,32 @@ class Grayscale(GrayscaleObservation):
         self.func = gray
 
 
+class NoProgressLimit(gym.Wrapper):
+    """For training only: truncates an episode once `frames` env frames pass without a tile visited for the first
+    time, with info["stalled"] = True. A car that spun and turned round drives back over visited tiles for
+    hundreds of frames, earning nothing; a truncation ends that, and the learner bootstraps from the critic
+    there, as at the time limit. Scoring never uses it: a3c.evaluate plays the stock episode."""
+
+    def __init__(self, env: gym.Env, frames: int):
+        super().__init__(env)
+        self.limit = frames
+
+    def reset(self, **kwargs):
+        self.tiles, self.since = 0, 0
+        return super().reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        tiles = self.env.unwrapped.tile_visited_count
+        if tiles > self.tiles:
+            self.tiles, self.since = tiles, 0
+        else:
+            self.since += info.get("frames", 1)  # FastCarRacing's step is its whole action repeat
+        if self.since >= self.limit and not (terminated or truncated):
+            truncated, info["stalled"] = True, True
+        return obs, reward, terminated, truncated, info
+
+
 class EpisodeFrames(gym.Wrapper):
     """At an episode's end, info["episode"] = {"r": raw return, "l": frames, "t": seconds}.
 
@@ -123,11 +149,12 @@ def make_env(
     video_episodes: int = 3,
     policy: str = "categorical",
     domain_randomize: bool = False,
+    stall_frames: int = 0,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
-    every reset."""
+    every reset. stall_frames: NoProgressLimit's frames (0: none)."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -136,6 +163,8 @@ def make_env(
         env = gym.make(env_id, continuous=True, render_mode=render, domain_randomize=domain_randomize, **kwargs)
         if video_dir:
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
+        if stall_frames:
+            env = NoProgressLimit(env, stall_frames)
         env = EpisodeFrames(env)
         if policy == "beta":
             env = UnitBoxActions(env)
@@ -153,6 +182,7 @@ def make_env(
 def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("policy", getattr(cfg, "policy", "categorical"))
     kwargs.setdefault("domain_randomize", getattr(cfg, "colors", "stock") == "random")
+    kwargs.setdefault("stall_frames", getattr(cfg, "stall_frames", 0))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

@@ -144,3 +144,38 @@ def test_random_colors_draw_new_colours_every_training_episode_and_evaluation_ke
     stock.reset(seed=1)
     assert tuple(stock.unwrapped.grass_color) == (102, 230, 102)  # gymnasium's fixed green
     assert not make_eval_env(cfg).unwrapped.domain_randomize
+
+
+def wrappers(env) -> list[str]:
+    names = []
+    while isinstance(env, gym.Wrapper):
+        names.append(type(env).__name__)
+        env = env.env
+    return names
+
+
+def test_a_car_that_finds_no_new_tile_for_stall_frames_is_truncated_in_training_only():
+    cfg = Config(stall_frames=100)  # at the default repeat 4: 25 agent steps
+    env = envs.make_env_from_config(cfg)()
+    env.reset(seed=4)
+    brake, tiles, since, frames = envs.ACTION_SETS["default"].index((0.0, 0.0, 0.8)), 0, 0, 0
+    while True:  # braked at a standstill: the tiles under the car at the start, then no other
+        _, _, terminated, truncated, info = env.step(brake)
+        frames += 4
+        since = 0 if env.unwrapped.tile_visited_count > tiles else since + 4
+        tiles = env.unwrapped.tile_visited_count
+        assert truncated == (since == 100), (frames, since)
+        if terminated or truncated:
+            break
+    assert not terminated and info["stalled"] and info["episode"]["l"] == frames and 1 <= tiles <= 3
+    # Full gas down the first straight finds a new tile every few frames (and leaves the road after 88 frames).
+    env.reset(seed=4)
+    for _ in range(22):
+        *_, truncated, info = env.step(0)
+        assert not truncated and "stalled" not in info
+    assert env.unwrapped.tile_visited_count >= 20
+    assert "NoProgressLimit" in wrappers(env)
+    assert "NoProgressLimit" not in wrappers(envs.make_env_from_config(Config())())
+    assert "NoProgressLimit" not in wrappers(make_eval_env(cfg)) and "NoProgressLimit" not in wrappers(
+        make_eval_env(cfg, fast=True)
+    )

@@ -51,6 +51,7 @@ RUNS=(
   --run w2-latestlr5.8e-4-seed4=$S/w2-latest-seed4
   --run w4-latestlr5.8e-4-seed1=$S/w4-latest-seed1 --run w8-latestlr5.8e-4-seed1=$S/w8-latest-lr5.8e-4-seed1
   --run w4-latestlr5.8e-4-seed2=$S/w4-latest-seed2 --run w8-latestlr5.8e-4-seed2=$S/w8-latest-lr5.8e-4-seed2
+  --run w2-graded-seed3=$S/w2-graded-seed3
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \

@@ -165,8 +165,7 @@ def pairable(dst: pygame.Surface, src: pygame.Surface) -> bool:
 
 
 def copy_flipped(dst: pygame.Surface, src: pygame.Surface) -> bool:
-    """dst becomes `pygame.transform.flip(src, False, True)`; False (nothing
-    done) where this cannot run."""
+    """dst becomes `pygame.transform.flip(src, False, True)`; False (nothing done) where this cannot run."""
     lib = _pair(dst, src)
     if lib is None:
         return False

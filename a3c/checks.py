@@ -63,6 +63,8 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(cfg, name)}")
     if cfg.stall_frames < 0:
         raise ConfigError(f"--stall-frames must be at least 0 (0: off), got {cfg.stall_frames}")
+    if cfg.spin_frames < 0:
+        raise ConfigError(f"--spin-frames must be at least 0 (0: off), got {cfg.spin_frames}")
     if cfg.freeze != "none" and not cfg.init_from:
         raise ConfigError(f"--freeze {cfg.freeze} keeps --init-from's weights; give --init-from CHECKPOINT")
     if not 0 <= cfg.pixel_center <= 1:

@@ -71,6 +71,10 @@ class Config:
     """training episodes end (truncated, bootstrapped from the critic) after this many env frames without a tile
     visited for the first time, as when the car has turned round and drives back over visited road; 0: never.
     Evaluation always plays the stock episode"""
+    spin_frames: int = 0
+    """training episodes end (terminated: no bootstrap, so the rest of the lap's value is lost where the car spun)
+    once the car has faced more than 90 degrees away from the road's direction for this many env frames in a row,
+    as after a spin in a hairpin taken too fast; 0: never. Evaluation always plays the stock episode"""
     action_set: Literal["default", "stock5", "graded"] = "default"
     """discrete actions: default = accelerate, brake (0.8), left, right; stock5 = gymnasium's discrete CarRacing
     set; graded = the default's four, then coast, half gas and a soft brake (0.3)"""
@@ -361,6 +365,7 @@ PREDATED = {
     "sil_value_coef": 0.01,
     "sil_priority": 0.6,
     "stall_frames": 0,
+    "spin_frames": 0,
 }
 
 

@@ -10,6 +10,7 @@ the agent sees is converted.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -115,6 +116,51 @@ class NoProgressLimit(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def heading_error(car_angle: float, track_beta: float) -> float:
+    """|angle| in [0, pi] between the car's nose and the track's direction at a track point.
+
+    The two share one convention: stock places the car at the first track point with its angle set to that
+    point's beta (the nose along (-sin beta, cos beta), the road's lateral direction being (cos beta, sin beta))."""
+    d = (car_angle - track_beta) % (2 * math.pi)
+    return min(d, 2 * math.pi - d)
+
+
+class SpinLimit(gym.Wrapper):
+    """For training only: terminates an episode once the car has faced more than 90 degrees away from the road's
+    direction (at its nearest track point) for `frames` env frames in a row, with info["spun"] = True.
+
+    A spin in a hairpin costs the raw reward little at the time; what it costs is what follows, tiles skipped
+    and, once the car rejoins the road facing the other way, hundreds of frames driven back over visited road
+    that no frame on screen tells from the right way. Ending the episode there makes the learner pay for the
+    spin itself: no bootstrap, so the rest of the lap's value is lost where the car came in too fast. Scoring
+    never uses it: a3c.evaluate plays the stock episode."""
+
+    def __init__(self, env: gym.Env, frames: int):
+        super().__init__(env)
+        self.limit = frames
+
+    def reset(self, **kwargs):
+        out = super().reset(**kwargs)
+        track = self.env.unwrapped.track
+        self.points = np.array([(x, y) for _, _, x, y in track])
+        self.betas = np.array([beta for _, beta, _, _ in track])
+        self.backwards = 0
+        return out
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        hull = self.env.unwrapped.car.hull
+        x, y = hull.position
+        nearest = int(np.argmin(np.hypot(self.points[:, 0] - x, self.points[:, 1] - y)))
+        if heading_error(hull.angle, self.betas[nearest]) > math.pi / 2:
+            self.backwards += info.get("frames", 1)  # FastCarRacing's step is its whole action repeat
+        else:
+            self.backwards = 0
+        if self.backwards >= self.limit and not (terminated or truncated):
+            terminated, info["spun"] = True, True
+        return obs, reward, terminated, truncated, info
+
+
 class EpisodeFrames(gym.Wrapper):
     """At an episode's end, info["episode"] = {"r": raw return, "l": frames, "t": seconds}.
 
@@ -150,11 +196,12 @@ def make_env(
     policy: str = "categorical",
     domain_randomize: bool = False,
     stall_frames: int = 0,
+    spin_frames: int = 0,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
-    every reset. stall_frames: NoProgressLimit's frames (0: none)."""
+    every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's (0: none)."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -165,6 +212,8 @@ def make_env(
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
         if stall_frames:
             env = NoProgressLimit(env, stall_frames)
+        if spin_frames:
+            env = SpinLimit(env, spin_frames)
         env = EpisodeFrames(env)
         if policy == "beta":
             env = UnitBoxActions(env)
@@ -183,6 +232,7 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("policy", getattr(cfg, "policy", "categorical"))
     kwargs.setdefault("domain_randomize", getattr(cfg, "colors", "stock") == "random")
     kwargs.setdefault("stall_frames", getattr(cfg, "stall_frames", 0))
+    kwargs.setdefault("spin_frames", getattr(cfg, "spin_frames", 0))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

@@ -53,6 +53,7 @@ def test_cli_sets_fields():
         (["--anchor-coef", "1", "--anchor-slack", "-0.1"], "--anchor-slack"),
         (["--envs-per-worker", "0"], "--envs-per-worker"),
         (["--stall-frames", "-1"], "--stall-frames"),
+        (["--spin-frames", "-1"], "--spin-frames"),
         (["--envs-per-worker", "17"], "--envs-per-worker"),
         (["--lr-return-start", "1000"], "--lr-return-start"),
         (["--lr-return-start", "-1"], "--lr-return-start"),

@@ -154,6 +154,37 @@ def wrappers(env) -> list[str]:
     return names
 
 
+def test_a_car_that_faces_backwards_for_spin_frames_ends_its_episode_in_training_only():
+    cfg = Config(spin_frames=12)  # at the default repeat 4: 3 agent steps
+    env = envs.make_env_from_config(cfg)()
+    env.reset(seed=4)
+    game = env.unwrapped
+    points = np.array([(x, y) for _, _, x, y in game.track])
+    directions = np.array([(-np.sin(beta), np.cos(beta)) for _, beta, _, _ in game.track])  # the way the loop runs
+    gas, left = envs.ACTION_SETS["default"].index((0.0, 1.0, 0.0)), envs.ACTION_SETS["default"].index((-1.0, 0.0, 0.0))
+    backwards, steps = 0, 0
+    while True:  # up to speed down the first straight, then full left lock until the car has turned round
+        _, _, terminated, truncated, info = env.step(gas if steps < 12 else left)
+        steps += 1
+        hull = game.car.hull
+        nearest = np.argmin(np.hypot(*(points - np.array(hull.position)).T))
+        nose = np.array([-np.sin(hull.angle), np.cos(hull.angle)])
+        backwards = backwards + 1 if nose @ directions[nearest] < 0 else 0  # more than 90 degrees off the road
+        assert terminated == (backwards == 3), (steps, backwards)
+        if terminated or truncated:
+            break
+    assert info["spun"] and not truncated and 14 <= steps <= 40
+    env.reset(seed=4)
+    for _ in range(22):  # straight down the first straight: never backwards
+        *_, terminated, _, info = env.step(gas)
+        assert not terminated and "spun" not in info
+    assert "SpinLimit" in wrappers(env)
+    assert "SpinLimit" not in wrappers(envs.make_env_from_config(Config())())
+    assert "SpinLimit" not in wrappers(make_eval_env(cfg)) and "SpinLimit" not in wrappers(
+        make_eval_env(cfg, fast=True)
+    )
+
+
 def test_a_car_that_finds_no_new_tile_for_stall_frames_is_truncated_in_training_only():
     cfg = Config(stall_frames=100)  # at the default repeat 4: 25 agent steps
     env = envs.make_env_from_config(cfg)()

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from a3c.tools.episodes import classify, heading_error, runs_of, track_turn
+from a3c.tools.episodes import classify, runs_of, track_turn
+from envs import heading_error
 
 
 def test_heading_error_is_the_angle_between_nose_and_road():

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from a3c import exit_with
+from envs import heading_error
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -43,15 +44,6 @@ TURN_SPAN = 5  # tiles either side of a skipped one over which the track's turn 
 WRONG_WAY_STEPS = 25  # agent steps facing backwards (100 frames): no longer a spin, the car drives the wrong way
 CORNER_SPAN = 8  # a spin's corner: the road's turn from 12 tiles before the last tile under all four wheels to 4 after
 START_STEPS = 10  # agent steps at the start in which the tiles behind the car may be touched
-
-
-def heading_error(car_angle: float, track_beta: float) -> float:
-    """|angle| in [0, pi] between the car's nose and the track's direction at a tile.
-
-    The two share one convention: stock places the car at the first track point with its angle set to that
-    point's beta (the nose along (-sin beta, cos beta), the road's lateral direction being (cos beta, sin beta))."""
-    d = (car_angle - track_beta) % (2 * math.pi)
-    return min(d, 2 * math.pi - d)
 
 
 def track_turn(betas: np.ndarray, index: int, span: int = TURN_SPAN) -> float:

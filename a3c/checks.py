@@ -91,6 +91,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"--lr-return-floor must be in (0, 1], got {cfg.lr_return_floor}")
     if not 0 < cfg.gamma <= 1:
         raise ConfigError(f"--gamma must be in (0, 1], got {cfg.gamma}")
+    if not 0 <= cfg.gae_lambda <= 1:
+        raise ConfigError(f"--gae-lambda must be in [0, 1], got {cfg.gae_lambda}")
     if not 0 <= cfg.rmsprop_alpha < 1:
         raise ConfigError(f"--rmsprop-alpha must be in [0, 1), got {cfg.rmsprop_alpha}")
     if cfg.entropy_target and cfg.entropy_coef == 0:

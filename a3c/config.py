@@ -92,6 +92,9 @@ class Config:
     of them (the loss is a mean, so this many times the samples per update); at most 16"""
     gamma: float = 0.99
     """discount factor per agent step"""
+    gae_lambda: float = 1.0
+    """in [0, 1]: the value targets are GAE(lambda)'s returns over each rollout, so the policy's advantages are
+    GAE's, weighting the k-step returns by lambda**k; 1: each step's return runs to the rollout's end, A3C's own"""
     entropy_coef: float = 0.01
     """weight of the entropy bonus in the loss (the starting weight with --entropy-target)"""
     entropy_target: float = 0.0
@@ -366,6 +369,7 @@ PREDATED = {
     "sil_priority": 0.6,
     "stall_frames": 0,
     "spin_frames": 0,
+    "gae_lambda": 1.0,
 }
 
 

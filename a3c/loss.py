@@ -23,6 +23,19 @@ def nstep_returns(rewards: np.ndarray, bootstrap: float, gamma: float) -> np.nda
     return returns
 
 
+def lambda_returns(rewards: np.ndarray, values: np.ndarray, bootstrap: float, gamma: float, lam: float) -> np.ndarray:
+    """GAE(lambda)'s value targets (Schulman et al. 2016): A_t + V(s_t), where A_t = delta_t + gamma * lam *
+    A_{t+1} and delta_t = r_t + gamma * V(s_{t+1}) - V(s_t), with V(s_T) = bootstrap. So R_t - V(s_t), the
+    advantage the loss uses, is GAE's; lam = 1 gives nstep_returns' targets, lam = 0 the one-step TD ones."""
+    returns = np.empty(len(rewards), dtype=np.float32)
+    advantage, after = 0.0, bootstrap
+    for t in range(len(rewards) - 1, -1, -1):
+        advantage = rewards[t] + gamma * after - values[t] + gamma * lam * advantage
+        returns[t] = advantage + values[t]
+        after = values[t]
+    return returns
+
+
 def a3c_loss(
     logits,
     values,

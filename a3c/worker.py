@@ -21,6 +21,7 @@ from a3c.loss import (
     anchor_kl,
     anchor_penalty,
     anchor_weight,
+    lambda_returns,
     nstep_returns,
 )
 from a3c.model import (
@@ -256,10 +257,18 @@ class Rollout:
         finally:
             self.dormant.recording = False
         dormant = self.dormant.fraction()
-        after = values.detach().numpy()[last]
-        returns = np.concatenate([
-            nstep_returns(s.rewards, 0.0 if s.terminated else float(v), cfg.gamma) for s, v in zip(segments, after)
-        ])  # fmt: skip
+        every = values.detach().numpy()
+        after = every[last]
+        if cfg.gae_lambda < 1:
+            starts = last - np.array([len(s.rewards) for s in segments])
+            returns = np.concatenate([
+                lambda_returns(s.rewards, every[a:b], 0.0 if s.terminated else float(every[b]), cfg.gamma, cfg.gae_lambda)
+                for s, a, b in zip(segments, starts, last)
+            ])  # fmt: skip
+        else:
+            returns = np.concatenate([
+                nstep_returns(s.rewards, 0.0 if s.terminated else float(v), cfg.gamma) for s, v in zip(segments, after)
+            ])  # fmt: skip
         keep = torch.from_numpy(is_step)
         step_logits, step_values = logits[keep], values[keep]
         advantages = returns - step_values.detach().numpy()

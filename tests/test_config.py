@@ -54,6 +54,7 @@ def test_cli_sets_fields():
         (["--envs-per-worker", "0"], "--envs-per-worker"),
         (["--stall-frames", "-1"], "--stall-frames"),
         (["--spin-frames", "-1"], "--spin-frames"),
+        (["--gae-lambda", "1.5"], "--gae-lambda"),
         (["--envs-per-worker", "17"], "--envs-per-worker"),
         (["--lr-return-start", "1000"], "--lr-return-start"),
         (["--lr-return-start", "-1"], "--lr-return-start"),

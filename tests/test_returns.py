@@ -8,7 +8,7 @@ from gymnasium.wrappers import RepeatAction
 
 import envs
 from a3c.config import Config
-from a3c.loss import nstep_returns
+from a3c.loss import lambda_returns, nstep_returns
 from a3c.worker import Rollout
 
 
@@ -24,6 +24,17 @@ def test_nstep_returns_terminal_bootstrap_zero():
 
 def test_nstep_returns_gamma_one_is_plain_sum():
     np.testing.assert_allclose(nstep_returns(np.ones(5), 0.0, 1.0), [5, 4, 3, 2, 1])
+
+
+def test_lambda_returns_by_hand():
+    # gamma 0.5, V = (0.5, 1), bootstrap 2: delta1 = 2 + 0.5 * 2 - 1 = 2, delta0 = 1 + 0.5 * 1 - 0.5 = 1.
+    # lambda 0.5: A1 = 2, A0 = 1 + 0.25 * 2 = 1.5, so the targets A + V are 2 and 3.
+    rewards, values = np.array([1.0, 2.0]), np.array([0.5, 1.0])
+    np.testing.assert_allclose(lambda_returns(rewards, values, 2.0, 0.5, 0.5), [2.0, 3.0])
+    # lambda 0: one-step TD targets, r + gamma * V(next): 1 + 0.5, 2 + 1
+    np.testing.assert_allclose(lambda_returns(rewards, values, 2.0, 0.5, 0.0), [1.5, 3.0])
+    # lambda 1: the n-step returns, whatever the values: 1 + 0.5 * 2 + 0.25 * 2, 2 + 0.5 * 2
+    np.testing.assert_allclose(lambda_returns(rewards, values, 2.0, 0.5, 1.0), [2.5, 3.0])
 
 
 class ScriptedEnv(gym.Env):
@@ -126,6 +137,21 @@ def test_envs_of_one_worker_each_end_their_own_part_of_the_rollout(monkeypatch):
     returns = [1.625, 1.25, 0.5] + [4.0, 3.0] + [2.15625, 2.3125, 2.625, 3.25, 4.5]
     _, value_loss, *_ = rollout.gradient(segments)
     assert value_loss == pytest.approx(np.mean((np.array(returns) - 7.0) ** 2), rel=1e-5)
+
+
+def test_with_gae_each_envs_part_of_the_rollout_gets_its_own_lambda_returns(monkeypatch):
+    """The three envs of the test above with --gae-lambda 0.5 (gamma 0.5, V = 7, so gamma * lambda = 0.25).
+    Terminated, rewards 1, 1, 0.5: deltas -2.5, -2.5, 0.5 - 7 = -6.5; A = -6.5, -2.5 - 1.625 = -4.125,
+    -2.5 - 1.03125 = -3.53125. Truncated, rewards 1, 0.5 and V = 7 after: deltas -2.5, -3; A = -3, -3.25.
+    Running, five rewards of 1 and V = 7 after: every delta -2.5, A = -2.5, -3.125, -3.28125, -3.3203125,
+    -3.330078125. Each target is A + 7, and the value loss the mean of A squared over the 10 steps."""
+    rollout = scripted_rollout(
+        monkeypatch, [5, 3, 100], ["terminated", "truncated", "running"], envs_per_worker=3, gae_lambda=0.5
+    )
+    segments, *_ = rollout.collect()
+    advantages = [-3.53125, -4.125, -6.5] + [-3.25, -3.0] + [-3.330078125, -3.3203125, -3.28125, -3.125, -2.5]
+    _, value_loss, *_ = rollout.gradient(segments)
+    assert value_loss == pytest.approx(np.mean(np.array(advantages) ** 2), rel=1e-5)
 
 
 def test_the_envs_of_a_worker_start_from_different_seeds(monkeypatch):

@@ -129,8 +129,6 @@ def check_sil_options(cfg: Config) -> None:
         raise ConfigError(
             f"--sil-coef must be >= 0 (0 is off), or -1 to choose it from the worker count, got {cfg.sil_coef}"
         )
-    if cfg.sil_coef > 0 and cfg.policy != "categorical":
-        raise ConfigError(f"--sil-coef: self-imitation's memory holds discrete actions, not --policy {cfg.policy}'s")
     if not cfg.sil_coef:
         for name in ("sil_batch", "sil_capacity", "sil_value_coef", "sil_priority"):
             if getattr(cfg, name) != DEFAULTS[name]:

@@ -140,8 +140,8 @@ class Config:
     the value up to those returns: a policy that has stopped driving is pulled back to the driving it still
     remembers, where its own policy gradient has vanished (a stop before the budget keeps each worker's memory
     in checkpoints/sil-rank<R>.npz for --resume; after a kill -9 a resume starts them empty); 0: off; -1 chooses
-    it (see auto_settings): 1 at any worker count, and off with --policy beta (the memory holds discrete
-    actions) or --algo ddqn"""
+    it (see auto_settings): 1 at any worker count, and off with --policy beta (where it holds the continuous
+    actions but has not been trained with from scratch; give it to turn it on) or --algo ddqn"""
     sil_batch: int = 32
     """--sil-coef: stored steps in each gradient's self-imitation loss"""
     sil_capacity: int = 50_000

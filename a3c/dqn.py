@@ -29,10 +29,13 @@ class ReplayMemory:
     }  # fmt: skip
     ARRAYS = tuple(SLOT)
 
-    def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int = 0):
+    def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int = 0, action_shape=()):
+        """action_shape (): one discrete action index a slot; (3,): a continuous action, float32 (--policy beta)."""
         self.capacity, self.stack = capacity, stack
         for name, dtype in self.SLOT.items():
             shape = (capacity, *frame_shape) if name == "frames" else (capacity,)
+            if name == "actions" and action_shape:
+                shape, dtype = (capacity, *action_shape), np.float32
             setattr(self, name, np.zeros(shape, dtype=dtype))
         self.added = 0  # slots ever written; slot L lives at L % capacity until L + capacity overwrites it
         self.rng = np.random.default_rng(seed)
@@ -42,10 +45,13 @@ class ReplayMemory:
         return sum(getattr(self, name).nbytes for name in self.ARRAYS)
 
     @classmethod
-    def slot_bytes(cls, frame_shape: tuple[int, ...]) -> int:
+    def slot_bytes(cls, frame_shape: tuple[int, ...], action_shape=()) -> int:
         """What one slot costs, so that a memory's size is known before it is built."""
-        frame = int(np.prod(frame_shape))
-        return sum(np.dtype(dtype).itemsize * (frame if name == "frames" else 1) for name, dtype in cls.SLOT.items())
+        sizes = {"frames": int(np.prod(frame_shape))}
+        dtypes = dict(cls.SLOT)
+        if action_shape:
+            sizes["actions"], dtypes["actions"] = int(np.prod(action_shape)), np.float32
+        return sum(np.dtype(dtype).itemsize * sizes.get(name, 1) for name, dtype in dtypes.items())
 
     def __len__(self) -> int:
         return min(self.added, self.capacity)
@@ -57,7 +63,7 @@ class ReplayMemory:
         self.first[slot], self.acted[slot], self.terminated[slot] = first, False, False
         self.added += 1
 
-    def acted_on(self, action: int, reward: float, terminated: bool) -> None:
+    def acted_on(self, action, reward: float, terminated: bool) -> None:
         """The action taken from the newest observation, its reward, and whether the episode terminated."""
         slot = (self.added - 1) % self.capacity
         self.actions[slot], self.rewards[slot], self.terminated[slot] = action, reward, terminated

@@ -42,7 +42,9 @@ def slot_bytes(cfg, frame_shape: tuple[int, ...]) -> int:
     from a3c.dqn import ReplayMemory
     from a3c.sil import EpisodeMemory
 
-    return (ReplayMemory if cfg.algo == "ddqn" else EpisodeMemory).slot_bytes(frame_shape)
+    if cfg.algo == "ddqn":
+        return ReplayMemory.slot_bytes(frame_shape)
+    return EpisodeMemory.slot_bytes(frame_shape, (3,) if cfg.policy == "beta" else ())
 
 
 def worker_bytes(cfg, frame_shape: tuple[int, ...]) -> int:

@@ -57,16 +57,16 @@ class EpisodeMemory:
     # sampleable: no return yet, overwritten, or no action)
     SLOT: ClassVar[dict] = {"returns": np.float32, "priority": np.float64}
 
-    def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int):
-        self.memory = ReplayMemory(capacity, frame_shape, stack, seed)
+    def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int, action_shape=()):
+        self.memory = ReplayMemory(capacity, frame_shape, stack, seed, action_shape)
         self.returns = np.zeros(capacity, dtype=self.SLOT["returns"])
         self.priority = np.zeros(capacity, dtype=self.SLOT["priority"])
         self.pending: list[int] = []  # logical slots of the episode still running
         self.episode_start = True
 
     @classmethod
-    def slot_bytes(cls, frame_shape: tuple[int, ...]) -> int:
-        return ReplayMemory.slot_bytes(frame_shape) + sum(np.dtype(d).itemsize for d in cls.SLOT.values())
+    def slot_bytes(cls, frame_shape: tuple[int, ...], action_shape=()) -> int:
+        return ReplayMemory.slot_bytes(frame_shape, action_shape) + sum(np.dtype(d).itemsize for d in cls.SLOT.values())
 
     def _observe(self, frame_stack: np.ndarray, first: bool) -> int:
         memory = self.memory
@@ -102,10 +102,11 @@ class EpisodeMemory:
 class SelfImitation:
     """A worker's memory of its own episodes, and the self-imitation loss on a batch drawn from it."""
 
-    def __init__(self, cfg, frame_shape: tuple[int, ...], stack: int, envs: int, seed: int):
+    def __init__(self, cfg, frame_shape: tuple[int, ...], stack: int, envs: int, seed: int, action_shape=()):
+        """action_shape: the env's action space's, () for a discrete action, (3,) for --policy beta's."""
         self.cfg = cfg
         per_env = cfg.sil_capacity // envs
-        self.memories = [EpisodeMemory(per_env, frame_shape, stack, seed + j) for j in range(envs)]
+        self.memories = [EpisodeMemory(per_env, frame_shape, stack, seed + j, action_shape) for j in range(envs)]
         self.rng = np.random.default_rng(seed)
         self.max_priority = 1.0  # the largest draw weight given so far: a new step's
 
@@ -184,6 +185,12 @@ class SelfImitation:
                 raise ValueError(
                     f"it holds {shape} frames in stacks of {stack}, this worker {m.memory.frames.shape} in stacks "
                     f"of {m.memory.stack} (--sil-capacity changed?)"
+                )
+            actions_held, actions_here = data[f"m{j}_actions"], m.memory.actions
+            if actions_held.shape[1:] != actions_here.shape[1:] or actions_held.dtype != actions_here.dtype:
+                raise ValueError(
+                    f"it holds actions of shape {actions_held.shape[1:]} ({actions_held.dtype}), this worker's are "
+                    f"{actions_here.shape[1:]} ({actions_here.dtype}) (--policy changed?)"
                 )
             if not whole and len(frames_held) != min(int(data[f"m{j}_added"]), capacity):
                 raise ValueError(f"its memory {j} holds {len(frames_held)} slots of the {capacity} it says it filled")

@@ -140,7 +140,11 @@ class Rollout:
         self.anchor = PolicyAnchor(cfg, self.obs[0].shape, n_actions, cfg.anchor_horizon) if cfg.anchor_coef else None
         self.trust = StepPredictor(cfg, self.obs[0].shape, n_actions) if cfg.kl_limit or cfg.kl_target else None
         shape = self.obs[0].shape
-        self.sil = SelfImitation(cfg, shape[1:], shape[0], cfg.envs_per_worker, self.seed) if cfg.sil_coef else None
+        self.sil = (
+            SelfImitation(cfg, shape[1:], shape[0], cfg.envs_per_worker, self.seed, self.env.action_space.shape)
+            if cfg.sil_coef
+            else None
+        )
         self.lr = 0.0  # rank 0's lr, as the last parameters received were tagged with
         self.frames = 0  # the run's frame count, likewise
         critic = list(self.model.critic.parameters())

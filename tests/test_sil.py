@@ -141,7 +141,6 @@ def test_the_imitation_gradient_does_not_vanish_with_the_actions_probability():
         (["--sil-coef", "1", "--sil-capacity", "3000", "--envs-per-worker", "4"], "--sil-capacity must give"),
         (["--sil-coef", "1", "--sil-priority", "-0.5"], "--sil-priority must be >= 0"),
         (["--algo", "ddqn", "--sil-coef", "1"], "--sil-coef is an option of --algo a3c"),
-        (["--policy", "beta", "--sil-coef", "1"], "--sil-coef: self-imitation's memory holds discrete actions"),
     ],
 )
 def test_bad_self_imitation_options_are_refused_in_one_line(argv, message):
@@ -218,6 +217,45 @@ def test_a_memory_that_does_not_fit_is_refused_and_changes_nothing(tmp_path, cap
         restore_memory(fresh, tmp_path, rank=2)
         assert expected in capsys.readouterr().out
     assert not path.exists() and fresh.sampleable() == 0
+
+
+def test_a_beta_policys_memory_holds_its_continuous_actions_and_imitates_them():
+    """--policy beta: each slot holds the (steer, gas, brake) sample in [0, 1]^3 as float32, and the batch gives it
+    back as it was stored. The loss by hand: concentrations softplus(x) + 1 = 2 where x = log(e - 1), and
+    Beta(2, 2)'s density at 0.5 is 6 * 0.5 * 0.5 = 1.5 in each of the three dimensions; with R = 1 and V = 0 the
+    gap is 1, so the loss is -3 log 1.5 + value_coef * 1 / 2."""
+    cfg = Config(sil_coef=1.0, policy="beta", gamma=0.5)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0, action_shape=(3,))
+    memory = sil.memories[0]
+    obs = np.arange(4 * 4 * 4, dtype=np.uint8).reshape(4, 4, 2, 2)  # 3 steps and the episode's last observation
+    actions = np.array([[0.1, 0.9, 0.0], [0.5, 0.25, 0.75], [1e-6, 1 - 1e-6, 0.3]], dtype=np.float32)
+    memory.add(obs, actions, np.array([1.0, 2.0, 3.0], np.float32), True, 0.0, cfg.gamma, start_priority=1.0)
+    _, got, returns = sil.batch(np.zeros(3, dtype=np.int64), np.arange(3))
+    assert got.dtype == torch.float32 and got.tolist() == torch.from_numpy(actions).tolist()
+    assert returns.tolist() == [1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3]
+    logits = torch.full((1, 6), float(np.log(np.e - 1)), requires_grad=True)
+    loss, share = sil_loss(
+        logits, torch.tensor([0.0]), torch.tensor([[0.5, 0.5, 0.5]]), torch.tensor([1.0]), 0.01, "beta"
+    )
+    assert float(loss.detach()) == pytest.approx(-3 * np.log(1.5) + 0.01 * 0.5, rel=1e-5) and share == 1.0
+    # a memory of discrete actions is no memory for this worker
+    discrete = EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)
+    assert EpisodeMemory.slot_bytes((2, 2), (3,)) == EpisodeMemory.slot_bytes((2, 2)) - 8 + 12
+    assert memory.memory.actions.shape == (Config().sil_capacity, 3) and discrete.memory.actions.dtype == np.int64
+
+
+def test_a_memory_of_another_policys_actions_is_refused(tmp_path, capsys):
+    cfg = Config(sil_coef=1.0)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
+    drive(sil.memories[0], episodes=3, lengths=[4], n_steps=2)
+    keep_memory(sil, tmp_path, rank=1, frames=500)
+    beta = SelfImitation(Config(sil_coef=1.0, policy="beta"), (2, 2), 4, envs=1, seed=0, action_shape=(3,))
+    beta.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0, action_shape=(3,))]
+    restore_memory(beta, tmp_path, rank=1)
+    out = capsys.readouterr().out
+    assert "not used: it holds actions of shape () (int64), this worker's are (3,) (float32)" in out
+    assert beta.sampleable() == 0 and memory_path(tmp_path, 1).exists()
 
 
 def test_a_memory_file_of_the_whole_ring_as_first_written_still_loads(tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from a3c.config import AUTO, Config, flag
 
-# The learning rate 2 workers train well with (runs/reference), and what it becomes for W workers. A gradient
+# The learning rate 2 workers train well with (runs/baseline/reference-1h), and what it becomes for W workers. A gradient
 # computed while W - 1 others were applied is stale by about W - 1 steps of this size, so the step shrinks as
 # the lag grows. The square root, not 1/lag, because 1/lag measured slower than the full step at 15 workers,
 # and 1e-3 / sqrt(14) ~ 2.7e-4 is where the measured optimum at 15 workers lay (runs/baseline/lag-w15).

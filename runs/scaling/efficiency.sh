@@ -4,7 +4,7 @@
 # and the default until 2026-12-22 ("default": --sil-coef 1 at every worker count, with the lr 1e-3/sqrt(max(W-1, 3)), so
 # its runs at 4, 8 and 16 are the sil1 ones and at 2 the sil1-lr5.8e-4 ones). At 2 workers the old default and
 # newdefault are the same recipe, so the three committed 2-worker runs of it serve both (lag-w15/w2-plain and
-# w15-plain ran a constant lr to a 1.5 M budget, the rest the linear schedule over 6 M; runs/reference had the
+# w15-plain ran a constant lr to a 1.5 M budget, the rest the linear schedule over 6 M; runs/baseline/reference-1h had the
 # guard on, which first acted at 1.54 M frames). w15-plain-seed2 is left out: it was stopped at 0.51 M frames,
 # before any target. The plot is at 300, 500 and 800; the table has every run. After the
 # table, E(W) of every variant once more against newdefault's 2-worker runs (--baseline newdefault): what a
@@ -16,9 +16,9 @@ B=runs/baseline
 S=runs/scaling
 RUNS=(
   --run w2-olddefault-seed1=$B/lag-w15/w2-plain --run w2-olddefault-seed2=$B/reference-6M
-  --run w2-olddefault-seed3=runs/reference --run w15-olddefault-seed1=$B/lag-w15/w15-plain
+  --run w2-olddefault-seed3=runs/baseline/reference-1h --run w15-olddefault-seed1=$B/lag-w15/w15-plain
   --run w2-newdefault-seed1=$B/lag-w15/w2-plain --run w2-newdefault-seed2=$B/reference-6M
-  --run w2-newdefault-seed3=runs/reference --run w16-newdefault-seed1=$S/w16-noguard-seed1
+  --run w2-newdefault-seed3=runs/baseline/reference-1h --run w16-newdefault-seed1=$S/w16-noguard-seed1
   --run w15-lr2.5e-4-seed1=$B/lag-w15/w15-lr2.5e-4 --run w2-advnorm-seed1=$S/w2-advnorm-seed1
   --run w2-lr5e-4-seed1=$S/w2-lr5e-4-seed1
   --run w2-anchor1-seed2=$S/w2-anchor1-seed2 --run w2-anchor1-seed3=$S/w2-anchor1-seed3

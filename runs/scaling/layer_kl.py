@@ -11,8 +11,8 @@ gradients, since a model file holds no optimizer state; those rollouts are left 
 it takes the step of each layer's parameters alone and measures the KL divergence it causes on the rollout's
 own states, and the step of the whole network. Run from the repository root:
 
-    python runs/scaling/layer_kl.py runs/reference/model.pt --rollouts 300 --lr 6e-4 --json OUT
-    python runs/scaling/layer_kl.py runs/reference/model.pt --pixel-center 0.5 ...   # the same policy, centred
+    python runs/scaling/layer_kl.py runs/baseline/reference-1h/model.pt --rollouts 300 --lr 6e-4 --json OUT
+    python runs/scaling/layer_kl.py runs/baseline/reference-1h/model.pt --pixel-center 0.5 ...   # the same policy, centred
 
 --pixel-center C measures the same network reparameterised for pixels shifted by -C (--pixel-center): the first
 layer's bias takes up C times the sum of its weights, so every output is the checkpoint's up to rounding and

@@ -8,5 +8,5 @@ name=$1; frames=$2; shift 2
 dir=runs/scaling/stress/$name
 [ -e "$dir" ] && { echo "stress.sh: $dir already exists" >&2; exit 2; }
 mkdir -p runs/scaling/stress
-setsid nohup ./mpirun.sh -n 3 --run-dir "$dir" --init-from runs/reference/model.pt --collapse-drop 0 \
+setsid nohup ./mpirun.sh -n 3 --run-dir "$dir" --init-from runs/baseline/reference-1h/model.pt --collapse-drop 0 \
   --lr-schedule constant --lr 6e-4 --log-interval 5 --total-frames "$frames" "$@" > "$dir.log" 2>&1 &

@@ -19,7 +19,7 @@ for round in 1 2; do
     tag=$(git -C "$tree" log --oneline -1 | cut -c1-7)
     echo "=== round $round $tree $tag"
     cd "$tree"
-    PYTHONPATH=$tree:$SCRATCH $PY -c "import bench_new,sys; sys.exit(bench_new.main(['--repeat','4','--frames','3000','--driver','$NEW/runs/reference/model.pt']))"
+    PYTHONPATH=$tree:$SCRATCH $PY -c "import bench_new,sys; sys.exit(bench_new.main(['--repeat','4','--frames','3000','--driver','$NEW/runs/baseline/reference-1h/model.pt']))"
     if [ "$tree" = "$NEW" ]; then extra=--limits; else extra=; fi
     PYTHONPATH=$tree $PY -m a3c.bench.worker --seconds 20 --action-repeat 4 $extra
   done

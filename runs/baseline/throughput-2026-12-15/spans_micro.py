@@ -28,7 +28,7 @@ def spy(surface, x, y, rgb, background=None):
     return orig(surface, x, y, rgb, background)
 
 
-k, eps = bench.driven(Path("runs/reference/model.pt"), 1200)
+k, eps = bench.driven(Path("runs/baseline/reference-1h/model.pt"), 1200)
 gfx.draw_polygons = spy
 bench.replay(bench.make("fast", k), k, eps, True)
 gfx.draw_polygons = orig

@@ -8,9 +8,9 @@ NEW=$(pwd); OLD=$(cd "$1" && pwd); PY=$NEW/.venv/bin/python
 export SDL_VIDEODRIVER=dummy
 for round in 1 2; do
   echo "=== round $round <old> $(git -C "$OLD" rev-parse --short HEAD)"
-  (cd "$OLD" && PYTHONPATH=$OLD $PY -m envs.bench --repeat 4 --frames 2000 --driver "$NEW/runs/reference/model.pt" 2>&1 | grep -v pygame-ce | sed "s#$NEW#<repo>#g")
+  (cd "$OLD" && PYTHONPATH=$OLD $PY -m envs.bench --repeat 4 --frames 2000 --driver "$NEW/runs/baseline/reference-1h/model.pt" 2>&1 | grep -v pygame-ce | sed "s#$NEW#<repo>#g")
   echo "=== round $round <repo> $(git rev-parse --short HEAD)"
-  $PY -m envs.bench --repeat 4 --frames 2000 --driver runs/reference/model.pt 2>&1 | grep -v pygame-ce
+  $PY -m envs.bench --repeat 4 --frames 2000 --driver runs/baseline/reference-1h/model.pt 2>&1 | grep -v pygame-ce
 done
 echo "=== one worker alone, 1, 2, 4 and 8 envs (a3c.bench.worker)"
 $PY -m a3c.bench.worker --seconds 15 --action-repeat 4 --envs-per-worker 1 2 4 8 1 4 2>&1 | grep -v pygame-ce

@@ -27,7 +27,7 @@ p.add_argument("--frames", type=int, default=2000)
 p.add_argument("--rounds", type=int, default=3)
 args = p.parse_args()
 
-k, episodes = bench.driven(Path("runs/reference/model.pt"), args.frames)
+k, episodes = bench.driven(Path("runs/baseline/reference-1h/model.pt"), args.frames)
 frames, draw = [], gfx.draw_polygons
 
 

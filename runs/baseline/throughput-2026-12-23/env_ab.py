@@ -40,7 +40,7 @@ def load(root: Path):
 
 
 (OldEnv, _), (NewEnv, bench) = load(args.old.resolve()), load(new_root)
-k, episodes = bench.driven(new_root / "runs/reference/model.pt", args.frames)
+k, episodes = bench.driven(new_root / "runs/baseline/reference-1h/model.pt", args.frames)
 plan = bench.actions(args.frames)
 
 

@@ -9,9 +9,9 @@ NEW=$(pwd); OLD=$(cd "$1" && pwd); PY=$NEW/.venv/bin/python
 export SDL_VIDEODRIVER=dummy OMP_NUM_THREADS=1
 for round in 1 2; do
   echo "=== envs.bench, round $round, <old> $(git -C "$OLD" rev-parse --short HEAD)"
-  (cd "$OLD" && PYTHONPATH=$OLD $PY -m envs.bench --repeat 4 --frames 3000 --driver "$NEW/runs/reference/model.pt" 2>&1 | grep -v pygame-ce | sed "s#$NEW#<repo>#g")
+  (cd "$OLD" && PYTHONPATH=$OLD $PY -m envs.bench --repeat 4 --frames 3000 --driver "$NEW/runs/baseline/reference-1h/model.pt" 2>&1 | grep -v pygame-ce | sed "s#$NEW#<repo>#g")
   echo "=== envs.bench, round $round, <repo> $(git rev-parse --short HEAD)"
-  $PY -m envs.bench --repeat 4 --frames 3000 --driver runs/reference/model.pt 2>&1 | grep -v pygame-ce
+  $PY -m envs.bench --repeat 4 --frames 3000 --driver runs/baseline/reference-1h/model.pt 2>&1 | grep -v pygame-ce
 done
 echo "=== the drawing alone, the two gfx.c builds frame by frame"
 $PY runs/baseline/throughput-2026-12-23/draw_ab.py "$OLD/envs/gfx.c" --frames 3000 2>&1 | grep -v pygame-ce

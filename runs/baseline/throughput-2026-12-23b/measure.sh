@@ -14,7 +14,7 @@ for round in 1 2; do
   for tree in "$OLD" "$NEW"; do
     name=$([ "$tree" = "$OLD" ] && echo old || echo repo)
     echo "=== envs.bench, round $round, <$name> $(git -C "$tree" rev-parse --short HEAD)"
-    (cd "$tree" && PYTHONPATH=$tree $PY -m envs.bench --repeat 4 --frames 3000 --driver "$NEW/runs/reference/model.pt" 2>&1 | grep -v pygame-ce | sed "s#$NEW#<repo>#g")
+    (cd "$tree" && PYTHONPATH=$tree $PY -m envs.bench --repeat 4 --frames 3000 --driver "$NEW/runs/baseline/reference-1h/model.pt" 2>&1 | grep -v pygame-ce | sed "s#$NEW#<repo>#g")
   done
 done
 for round in 1 2; do

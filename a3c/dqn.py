@@ -29,14 +29,20 @@ class ReplayMemory:
     }  # fmt: skip
     ARRAYS = tuple(SLOT)
 
+    @classmethod
+    def layout(cls, frame_shape: tuple[int, ...], action_shape=()) -> dict:
+        """{array: (shape of one slot's entry, dtype)}. action_shape (): one discrete action index a slot; (3,): a
+        continuous action, float32 (--policy beta)."""
+        out = {name: ((), dtype) for name, dtype in cls.SLOT.items()}
+        out["frames"] = (tuple(frame_shape), out["frames"][1])
+        if action_shape:
+            out["actions"] = (tuple(action_shape), np.float32)
+        return out
+
     def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int = 0, action_shape=()):
-        """action_shape (): one discrete action index a slot; (3,): a continuous action, float32 (--policy beta)."""
         self.capacity, self.stack = capacity, stack
-        for name, dtype in self.SLOT.items():
-            shape = (capacity, *frame_shape) if name == "frames" else (capacity,)
-            if name == "actions" and action_shape:
-                shape, dtype = (capacity, *action_shape), np.float32
-            setattr(self, name, np.zeros(shape, dtype=dtype))
+        for name, (shape, dtype) in self.layout(frame_shape, action_shape).items():
+            setattr(self, name, np.zeros((capacity, *shape), dtype=dtype))
         self.added = 0  # slots ever written; slot L lives at L % capacity until L + capacity overwrites it
         self.rng = np.random.default_rng(seed)
 
@@ -47,11 +53,8 @@ class ReplayMemory:
     @classmethod
     def slot_bytes(cls, frame_shape: tuple[int, ...], action_shape=()) -> int:
         """What one slot costs, so that a memory's size is known before it is built."""
-        sizes = {"frames": int(np.prod(frame_shape))}
-        dtypes = dict(cls.SLOT)
-        if action_shape:
-            sizes["actions"], dtypes["actions"] = int(np.prod(action_shape)), np.float32
-        return sum(np.dtype(dtype).itemsize * sizes.get(name, 1) for name, dtype in dtypes.items())
+        layout = cls.layout(frame_shape, action_shape).values()
+        return sum(np.dtype(dtype).itemsize * int(np.prod(shape)) for shape, dtype in layout)
 
     def __len__(self) -> int:
         return min(self.added, self.capacity)

@@ -194,12 +194,18 @@ def test_a_saved_memory_comes_back_whole_and_the_running_episode_does_not(tmp_pa
     assert back.memories[1].returns[slot % 31] == 1.0
 
 
-def test_a_memory_that_does_not_fit_is_refused_and_changes_nothing(tmp_path, capsys):
+def keep_a_memory(tmp_path, rank: int) -> Config:
+    """A one-env memory of three 4-step episodes in a ring of 31, kept for --resume at frame 500."""
     cfg = Config(sil_coef=1.0)
     sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
     sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
     drive(sil.memories[0], episodes=3, lengths=[4], n_steps=2)
-    keep_memory(sil, tmp_path, rank=2, frames=500)
+    keep_memory(sil, tmp_path, rank=rank, frames=500)
+    return cfg
+
+
+def test_a_memory_that_does_not_fit_is_refused_and_changes_nothing(tmp_path, capsys):
+    cfg = keep_a_memory(tmp_path, rank=2)
     path = memory_path(tmp_path, 2)
     assert f"rank 2: self-imitation memory kept for --resume in {path}" in capsys.readouterr().out
     for other in (
@@ -245,11 +251,7 @@ def test_a_beta_policys_memory_holds_its_continuous_actions_and_imitates_them():
 
 
 def test_a_memory_of_another_policys_actions_is_refused(tmp_path, capsys):
-    cfg = Config(sil_coef=1.0)
-    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
-    sil.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0)]
-    drive(sil.memories[0], episodes=3, lengths=[4], n_steps=2)
-    keep_memory(sil, tmp_path, rank=1, frames=500)
+    keep_a_memory(tmp_path, rank=1)
     beta = SelfImitation(Config(sil_coef=1.0, policy="beta"), (2, 2), 4, envs=1, seed=0, action_shape=(3,))
     beta.memories = [EpisodeMemory(capacity=31, frame_shape=(2, 2), stack=4, seed=0, action_shape=(3,))]
     restore_memory(beta, tmp_path, rank=1)

@@ -125,6 +125,18 @@ def heading_error(car_angle: float, track_beta: float) -> float:
     return min(d, 2 * math.pi - d)
 
 
+def track_arrays(track) -> tuple[np.ndarray, np.ndarray]:
+    """(points (n, 2), betas (n,)) of CarRacing's track, a list of (alpha, beta, x, y)."""
+    return np.array([(x, y) for _, _, x, y in track]), np.array([beta for _, beta, _, _ in track])
+
+
+def facing_back(hull, points: np.ndarray, betas: np.ndarray) -> tuple[int, bool]:
+    """(the track point nearest the car, whether its nose points more than 90 degrees away from the road there)."""
+    x, y = hull.position
+    nearest = int(np.argmin(np.hypot(points[:, 0] - x, points[:, 1] - y)))
+    return nearest, heading_error(hull.angle, betas[nearest]) > math.pi / 2
+
+
 class SpinLimit(gym.Wrapper):
     """For training only: terminates an episode once the car has faced more than 90 degrees away from the road's
     direction (at its nearest track point) for `frames` env frames in a row, with info["spun"] = True.
@@ -141,18 +153,14 @@ class SpinLimit(gym.Wrapper):
 
     def reset(self, **kwargs):
         out = super().reset(**kwargs)
-        track = self.env.unwrapped.track
-        self.points = np.array([(x, y) for _, _, x, y in track])
-        self.betas = np.array([beta for _, beta, _, _ in track])
+        self.game = self.env.unwrapped
+        self.points, self.betas = track_arrays(self.game.track)
         self.backwards = 0
         return out
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        hull = self.env.unwrapped.car.hull
-        x, y = hull.position
-        nearest = int(np.argmin(np.hypot(self.points[:, 0] - x, self.points[:, 1] - y)))
-        if heading_error(hull.angle, self.betas[nearest]) > math.pi / 2:
+        if facing_back(self.game.car.hull, self.points, self.betas)[1]:
             self.backwards += info.get("frames", 1)  # FastCarRacing's step is its whole action repeat
         else:
             self.backwards = 0

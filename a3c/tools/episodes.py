@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from a3c import exit_with
-from envs import heading_error
+from envs import facing_back, track_arrays
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -88,8 +88,7 @@ class Reader:
     def _start(self) -> None:
         """After the reset: the new track, and nothing seen on it yet."""
         track = self.game.track
-        self.points = np.array([(x, y) for _, _, x, y in track])
-        self.betas = np.array([beta for _, beta, _, _ in track])
+        self.points, self.betas = track_arrays(track)
         n = len(track)
         self.first_visit = np.full(n, -1)
         self.forward_visit = np.zeros(n, dtype=bool)  # first touched with the nose along the loop's direction
@@ -103,18 +102,17 @@ class Reader:
         game, steps = self.game, self.steps
         car = game.car.hull
         self.x, self.y = car.position
-        nearest = int(np.argmin(np.hypot(self.points[:, 0] - self.x, self.points[:, 1] - self.y)))
-        facing_back = heading_error(car.angle, self.betas[nearest]) > math.pi / 2
+        nearest, back = facing_back(car, self.points, self.betas)
         if game.tile_visited_count != self.seen:
             self.seen = game.tile_visited_count
             new = np.flatnonzero(np.array([tile.road_visited for tile in game.road]) & (self.first_visit < 0))
-            self.first_visit[new], self.forward_visit[new] = steps, not facing_back
+            self.first_visit[new], self.forward_visit[new] = steps, not back
         speed = float(np.hypot(*car.linearVelocity))
         self.speeds.append(speed)
         wheels_on_road = sum(bool(w.tiles) for w in game.car.wheels)
-        if wheels_on_road == 4 and not facing_back:
+        if wheels_on_road == 4 and not back:
             self.on_road_at = (steps, nearest, speed)
-        if facing_back:
+        if back:
             self.backwards += 1
             if self.backwards == SPIN_STEPS:  # where the car last had the road under it, and how fast it went
                 step, tile, speed = self.on_road_at

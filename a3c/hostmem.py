@@ -39,12 +39,13 @@ def sizing_option(cfg) -> str | None:
 
 def slot_bytes(cfg, frame_shape: tuple[int, ...]) -> int:
     """What one stored step of a worker's memory costs (frame_shape: one frame of an observation's stack)."""
+    import envs
     from a3c.dqn import ReplayMemory
     from a3c.sil import EpisodeMemory
 
     if cfg.algo == "ddqn":
         return ReplayMemory.slot_bytes(frame_shape)
-    return EpisodeMemory.slot_bytes(frame_shape, (3,) if cfg.policy == "beta" else ())
+    return EpisodeMemory.slot_bytes(frame_shape, envs.action_shape(cfg.policy))
 
 
 def worker_bytes(cfg, frame_shape: tuple[int, ...]) -> int:

@@ -59,7 +59,7 @@ class UnitBoxActions(gym.ActionWrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        self.action_space = gym.spaces.Box(0.0, 1.0, (3,), np.float32)
+        self.action_space = gym.spaces.Box(0.0, 1.0, action_shape("beta"), np.float32)
 
     def action(self, action):
         u = np.clip(np.asarray(action, dtype=np.float64), 0.0, 1.0)  # the stock env steps in float64
@@ -247,6 +247,12 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
 def action_count(space: gym.Space) -> int:
     """The number of discrete actions, or of a continuous action's dimensions."""
     return int(space.n if isinstance(space, gym.spaces.Discrete) else space.shape[0])
+
+
+def action_shape(policy: str) -> tuple[int, ...]:
+    """One action's shape as a worker stores it: () for a categorical policy's index, (3,) for a Beta policy's
+    (steer, gas, brake). Memory is sized from this before any env exists."""
+    return (3,) if policy == "beta" else ()
 
 
 def spaces(cfg) -> tuple[tuple[int, ...], int]:

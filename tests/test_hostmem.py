@@ -31,6 +31,20 @@ def test_what_a_worker_will_hold():
     # split among its envs as the worker splits it: 50,000 // 3 = 16,666 steps each
     assert worker_bytes(Config(sil_coef=1.0, envs_per_worker=3), FRAME) == 3 * 16_666 * 9243
     assert worker_bytes(Config(algo="ddqn"), FRAME) == 50_000 * 9231
+    # a Beta policy stores three float32s (12 bytes) in place of the int64 index (8)
+    assert worker_bytes(Config(sil_coef=1.0, policy="beta"), FRAME) == 50_000 * (9243 - 8 + 12)
+
+
+@pytest.mark.parametrize("policy", ["categorical", "beta"])
+def test_memory_is_sized_for_the_actions_the_env_takes(policy):
+    # the size is planned before any env exists; the worker then builds its memory from the env's action space
+    import envs
+
+    env = envs.make_env_from_config(Config(policy=policy))()
+    try:
+        assert envs.action_shape(policy) == env.action_space.shape
+    finally:
+        env.close()
 
 
 def one_host(workers: int, available) -> list:

@@ -13,7 +13,7 @@ A3C_ONLY = (
     "n_steps", "envs_per_worker", "entropy_coef", "entropy_target", "anchor_coef", "anchor_horizon",
     "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip",
     "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale", "sil_coef", "sil_batch",
-    "sil_capacity", "sil_value_coef", "sil_priority", "gradient_at",
+    "sil_capacity", "sil_value_coef", "sil_priority", "gradient_at", "recurrent",
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
@@ -115,6 +115,7 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{flag(name)} applies to --mode async only, not --mode {cfg.mode}")
     check_algo_options(cfg)
     check_sil_options(cfg)
+    check_recurrent_options(cfg)
     if cfg.critic_warmup < 0:
         raise ConfigError(f"--critic-warmup must be >= 0 frames, got {cfg.critic_warmup}")
     if cfg.max_rollbacks < 0:
@@ -122,6 +123,19 @@ def validate(cfg: Config) -> None:
     if cfg.resume and cfg.run_dir and Path(cfg.run_dir).resolve() != Path(cfg.resume).resolve():
         raise ConfigError(f"--run-dir {cfg.run_dir} and --resume {cfg.resume} name different folders")
     check_choices(cfg)
+
+
+def check_recurrent_options(cfg: Config) -> None:
+    """The options that read the network one observation at a time, with no state to carry: refused with an
+    LSTM, whose output depends on the episode so far."""
+    if cfg.recurrent == "none":
+        return
+    if cfg.torso == "separate":
+        raise ConfigError(f"--recurrent {cfg.recurrent} carries the shared features' state: it needs --torso shared")
+    # replayed steps, an anchor's or the trust region's states come without the state they were acted in
+    for name in ("sil_coef", "anchor_coef", "kl_limit", "kl_target"):
+        if getattr(cfg, name) > 0:
+            raise ConfigError(f"{flag(name)} reads single observations without their state: not with --recurrent")
 
 
 def check_sil_options(cfg: Config) -> None:

@@ -107,11 +107,21 @@ def actor(model, policy: str, env=None):
     if policy == "random":
         return lambda obs: env.action_space.sample()
 
+    from a3c.model import greedy_action, sample_action
+
+    greedy = policy == "greedy"
+    memory = {}  # a recurrent network's LSTM state, which run_episode clears at each reset
+
     def act(obs):
         with torch.no_grad():
-            action = model.act(torch.from_numpy(obs[None]), greedy=policy == "greedy")
+            if getattr(model, "recurrent", False):
+                out, _, memory["state"] = model.step(torch.from_numpy(obs[None]), memory.get("state"))
+                action = greedy_action(out, model.policy) if greedy else sample_action(out, model.policy)
+            else:
+                action = model.act(torch.from_numpy(obs[None]), greedy=greedy)
         return action[0].numpy() if action.dim() > 1 else int(action[0])
 
+    act.new_episode = memory.clear
     return act
 
 
@@ -124,6 +134,8 @@ def run_episode(env, act, seed: int, after_step=None) -> tuple[float, int]:
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     torch.manual_seed(seed)
+    if hasattr(act, "new_episode"):
+        act.new_episode()
     while True:
         obs, _, terminated, truncated, info = env.step(act(obs))
         if after_step is not None:

@@ -135,13 +135,17 @@ class ActorCritic(nn.Module):
         policy: str = "categorical",
         critic_torso_scale: float = 1.0,
         pixel_center: float = 0.0,
+        recurrent: str = "none",
     ):
         """n_actions: the discrete actions, or with policy="beta" the action's dimensions; critic_torso_scale:
         the factor on the value error's gradient where it enters the shared features (--critic-torso-scale);
-        pixel_center: subtracted from the pixels scaled to [0, 1] (--pixel-center)."""
+        pixel_center: subtracted from the pixels scaled to [0, 1] (--pixel-center); recurrent="lstm": an LSTM
+        cell between the dense layer and both heads (--recurrent)."""
         super().__init__()
         self.policy, self.critic_torso_scale, self.pixel_center = policy, critic_torso_scale, pixel_center
         self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
+        # registered right after the dense layer, so the flat parameter order is torso, dense, LSTM, heads
+        self.memory = nn.LSTMCell(hidden_size, hidden_size) if recurrent == "lstm" else None
         # separate: the value head reads features of its own, which the value error's gradient cannot move
         # under the policy (both parameter sets still travel in one flat buffer)
         self.critic_features = (
@@ -153,10 +157,18 @@ class ActorCritic(nn.Module):
         self.actor = orthogonal(nn.Linear(hidden_size, n_actions * (2 if policy == "beta" else 1)), 0.01)
         self.critic = orthogonal(nn.Linear(hidden_size, 1), 1.0)
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """uint8 frames in [0, 255] -> (policy logits, state value)."""
-        x = scaled_pixels(obs, self.pixel_center)
-        h = self.dense(self.torso(x))
+    @property
+    def recurrent(self) -> bool:
+        return self.memory is not None
+
+    def initial_state(self, rows: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The LSTM's (h, c) at an episode's start, one row per env; None for a network without one."""
+        if self.memory is None:
+            return None
+        zeros = torch.zeros(rows, self.memory.hidden_size)
+        return zeros, zeros.clone()
+
+    def _heads(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.critic_features is not None:
             h_value = self.critic_features(x)
         elif self.critic_torso_scale != 1.0:
@@ -164,6 +176,44 @@ class ActorCritic(nn.Module):
         else:
             h_value = h
         return self.actor(h), self.critic(h_value).squeeze(-1)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """uint8 frames in [0, 255] -> (policy logits, state value), each row on its own. A recurrent network
+        needs the state each row was reached in: step() or unroll()."""
+        if self.memory is not None:
+            raise TypeError("a recurrent network reads an observation with its state: use step() or unroll()")
+        x = scaled_pixels(obs, self.pixel_center)
+        return self._heads(x, self.dense(self.torso(x)))
+
+    def step(self, obs: torch.Tensor, state=None):
+        """One step of as many envs as obs has rows: (logits, values, the LSTM's next state), from `state`
+        ((h, c), one row per env; None: an episode's start). Without an LSTM the state stays None."""
+        if self.memory is None:
+            return (*self.forward(obs), None)
+        x = scaled_pixels(obs, self.pixel_center)
+        h, c = self.memory(self.dense(self.torso(x)), state)
+        return (*self._heads(x, h), (h, c))
+
+    def unroll(self, obs: torch.Tensor, lengths, state=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(logits, values) of consecutive sequences, one per env: obs holds sum(lengths) rows, sequence i's
+        `lengths[i]` rows in order, read from state row i (None: every sequence starts an episode). The
+        convolutions see all rows at once; the LSTM steps through each sequence, so a row's output depends on
+        the rows before it in its sequence and back-propagates into them."""
+        if self.memory is None:
+            return self.forward(obs)
+        x = scaled_pixels(obs, self.pixel_center)
+        inputs = self.dense(self.torso(x))
+        h0, c0 = self.initial_state(len(lengths)) if state is None else state
+        hidden, start = [], 0
+        for i, n in enumerate(lengths):
+            h, c = h0[i : i + 1], c0[i : i + 1]
+            for t in range(start, start + n):
+                h, c = self.memory(inputs[t : t + 1], (h, c))
+                hidden.append(h)
+            start += n
+        if start != len(obs):
+            raise ValueError(f"the sequences' lengths add up to {start}, obs has {len(obs)} rows")
+        return self._heads(x, torch.cat(hidden))
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)[1]
@@ -208,7 +258,7 @@ def build_model(cfg, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic 
         return QNetwork(obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.pixel_center)
     return ActorCritic(
         obs_shape, n_actions, cfg.model, cfg.hidden_size, cfg.activation, cfg.norm, cfg.torso, cfg.policy,
-        cfg.critic_torso_scale, cfg.pixel_center,
+        cfg.critic_torso_scale, cfg.pixel_center, getattr(cfg, "recurrent", "none"),
     )  # fmt: skip
 
 

@@ -13,7 +13,9 @@ from pathlib import Path
 from a3c.config import Config, ConfigError, flag, given_options, parse_args, worker_seed
 
 # Options that decide the network's shape or its inputs and outputs: a checkpoint only fits its own.
-NETWORK_OPTIONS = ("algo", "model", "hidden_size", "frame_stack", "action_set", "torso", "norm", "policy")
+NETWORK_OPTIONS = (
+    "algo", "model", "hidden_size", "frame_stack", "action_set", "torso", "norm", "policy", "recurrent",
+)  # fmt: skip
 
 
 def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:

@@ -84,6 +84,7 @@ class Segment(NamedTuple):
     terminated: bool
     ended: bool
     log_probs: np.ndarray | None = None  # --gradient-at latest: each action's log-probability when it was taken
+    state: tuple[torch.Tensor, torch.Tensor] | None = None  # --recurrent: the LSTM's (h, c) at its first step
 
 
 class Stats(NamedTuple):
@@ -126,6 +127,7 @@ class Rollout:
         self.env.action_space.seed(self.seed)
         n_actions = envs.action_count(self.env.action_space)
         self.model = build_model(cfg, self.obs[0].shape, n_actions)
+        self.state = self.model.initial_state(len(self.envs))  # each env's LSTM state, carried across rollouts
         freeze_layers(self.model, cfg.freeze)
         n = num_parameters(self.model)
         self.grad_msg = comm.GradientMessage(n)
@@ -179,6 +181,7 @@ class Rollout:
                 env.close()
         self.restarts += 1
         self.start_envs()
+        self.state = self.model.initial_state(len(self.envs))
 
     def collect(self) -> tuple[list[Segment], int, list[tuple[float, int]]]:
         """(a Segment per env, frames, finished episodes): up to n_steps agent steps of every env, each env
@@ -193,11 +196,19 @@ class Rollout:
         steps, terminated = [0] * count, [False] * count
         frames, episodes = 0, []
         running = list(range(count))
+        state = self.state
+        started = None if state is None else (state[0].clone(), state[1].clone())
         for t in range(cfg.n_steps):
             for j in running:
                 obs[j, t] = self.obs[j]
             with torch.no_grad():
-                logits, _ = self.model(torch.from_numpy(obs[running, t]))
+                if state is None:
+                    logits, _ = self.model(torch.from_numpy(obs[running, t]))
+                else:
+                    logits, _, (h, c) = self.model.step(
+                        torch.from_numpy(obs[running, t]), (state[0][running], state[1][running])
+                    )
+                    state[0][running], state[1][running] = h, c
                 action = sample_action(logits, cfg.policy)
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0
                 action = action.clamp(1e-6, 1 - 1e-6) if cfg.policy == "beta" else action
@@ -231,10 +242,15 @@ class Rollout:
             if j not in running:
                 self.obs[j], _ = self.envs[j].reset()
                 self.episode_steps[j] = 0
+                if state is not None:  # a new episode remembers nothing of the last
+                    state[0][j], state[1][j] = 0.0, 0.0
             n = steps[j]
             scaled = rewards[j, :n] * cfg.reward_scale
             acted = None if behaviour is None else behaviour[j, :n]
-            segments.append(Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted))
+            began = None if started is None else (started[0][j : j + 1], started[1][j : j + 1])
+            segments.append(
+                Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted, began)
+            )
         return segments, frames, episodes
 
     def importance_weights(self, logits: torch.Tensor, actions: np.ndarray, acted: np.ndarray) -> torch.Tensor:
@@ -257,7 +273,11 @@ class Rollout:
         is_step[last] = False
         self.dormant.recording = True
         try:
-            logits, values = self.model(torch.from_numpy(obs))
+            if self.state is None:
+                logits, values = self.model(torch.from_numpy(obs))
+            else:
+                began = [torch.cat(part) for part in zip(*(s.state for s in segments))]
+                logits, values = self.model.unroll(torch.from_numpy(obs), [len(s.obs) for s in segments], began)
         finally:
             self.dormant.recording = False
         dormant = self.dormant.fraction()

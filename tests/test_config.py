@@ -55,6 +55,11 @@ def test_cli_sets_fields():
         (["--stall-frames", "-1"], "--stall-frames"),
         (["--spin-frames", "-1"], "--spin-frames"),
         (["--gae-lambda", "1.5"], "--gae-lambda"),
+        (["--recurrent", "lstm", "--torso", "separate"], "--recurrent"),
+        (["--recurrent", "lstm", "--sil-coef", "1"], "--sil-coef"),
+        (["--recurrent", "lstm", "--anchor-coef", "1"], "--anchor-coef"),
+        (["--recurrent", "lstm", "--kl-limit", "0.01"], "--kl-limit"),
+        (["--recurrent", "lstm", "--algo", "ddqn"], "--recurrent"),
         (["--envs-per-worker", "17"], "--envs-per-worker"),
         (["--lr-return-start", "1000"], "--lr-return-start"),
         (["--lr-return-start", "-1"], "--lr-return-start"),
@@ -130,6 +135,8 @@ def test_resume_keeps_the_saved_config_and_records_what_changed(tmp_path):
     assert changes == {"total_frames": {"was": 1000, "now": 5000}}  # lr was given but did not change
     with pytest.raises(ConfigError, match="--frame-stack cannot change on --resume"):
         resumed_config(tmp_path, {"frame_stack": 2})
+    with pytest.raises(ConfigError, match="--recurrent cannot change on --resume"):
+        resumed_config(tmp_path, {"recurrent": "lstm"})
     write_config(cfg, tmp_path, world_size=3, resumed_at=700, changes=changes)
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["config"]["total_frames"] == 5000 and saved["resumes"][0]["frames"] == 700

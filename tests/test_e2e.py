@@ -117,6 +117,25 @@ def test_a_beta_policy_trains_and_is_scored_with_continuous_actions(mpirun, tmp_
     assert -150 < json.loads(out.read_text())["mean"] < 1000
 
 
+def test_an_lstm_policy_trains_and_is_scored(mpirun, tmp_path):
+    run_dir = tmp_path / "lstm"
+    args = f"--recurrent lstm --total-frames 800 --run-dir {run_dir} --log-interval 1 --seed 4".split()
+    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    cfg, model, _ = load_model(run_dir / "checkpoints" / "last.pt")
+    assert cfg.recurrent == "lstm" and model.recurrent and cfg.sil_coef == 0.0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["rejected_gradients"] == 0 and summary["updates"] > 0
+    out = tmp_path / "lstm.json"
+    result = subprocess.run(
+        [sys.executable, "-m", "a3c.evaluate", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "1",
+         "--json", str(out), "--fast"],
+        capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert -150 < json.loads(out.read_text())["mean"] < 1000
+
+
 def test_a_worker_with_several_envs_sends_one_gradient_for_all(mpirun, tmp_path):
     """One worker, three envs, 3,300 frames: every env reaches the 1,000-frame limit, so three episodes end,
     and each gradient carries up to 3 x 20 agent steps of 4 frames, where one env's carries at most 80."""

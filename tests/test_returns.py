@@ -105,8 +105,9 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
     rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
     segments, frames, episodes = rollout.collect()
-    ((obs, actions, rewards, term, ended, acted),) = segments
+    ((obs, actions, rewards, term, ended, acted, state),) = segments
     assert acted is None  # only --gradient-at latest keeps the acting log-probabilities
+    assert state is None  # only --recurrent keeps the LSTM's state
     steps = 3 if ending != "running" else 5
     assert len(actions) == steps and term is terminated and ended is (ending != "running")
     assert frames == (5 if ending != "running" else 10)

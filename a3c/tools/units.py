@@ -24,18 +24,20 @@ from a3c.model import greedy_action, hidden_layers, policy_distribution, units_f
 
 
 def driven_observations(driver: Path, steps: int, seeds: list[int]) -> torch.Tensor:
+    from a3c.evaluate import actor
+
     cfg, model, _ = load_model(driver)
     env = envs.make_env_from_config(cfg)()
+    act = actor(model, "sample")
     frames = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
         env.action_space.seed(seed)
         torch.manual_seed(seed)
+        act.new_episode()
         for _ in range(steps):
             frames.append(obs)
-            with torch.no_grad():
-                action = model.act(torch.from_numpy(obs[None]))[0]
-            obs, _, terminated, truncated, _ = env.step(action.numpy() if action.dim() else int(action))
+            obs, _, terminated, truncated, _ = env.step(act(obs))
             if terminated or truncated:
                 break
     env.close()
@@ -72,6 +74,11 @@ def main(argv=None) -> int:
     try:
         obs = driven_observations(args.driver, args.steps, args.seeds)
         rows = [(path, *load_model(path)[1:]) for path in args.checkpoints]
+        for path, model, _ in rows:
+            if getattr(model, "recurrent", False):
+                raise CheckpointError(
+                    f"{path}: an LSTM network's units depend on its state; this tool reads single frames"
+                )
     except CheckpointError as e:
         print(f"a3c.tools.units: error: {e}", file=sys.stderr)
         return 2

@@ -37,8 +37,7 @@ def auto_settings(cfg: Config, workers: int) -> dict:
     chosen = {}
     sil, at = cfg.sil_coef, cfg.gradient_at
     if cfg.sil_coef == AUTO and cfg.algo == "a3c":
-        # off for the Beta policy (no run backs it) and for an LSTM (a stored step lacks its state)
-        sil = chosen["sil_coef"] = SIL_COEF if cfg.policy == "categorical" and cfg.recurrent == "none" else 0.0
+        sil = chosen["sil_coef"] = SIL_COEF if cfg.policy == "categorical" else 0.0
     if cfg.gradient_at == "auto" and cfg.algo == "a3c":  # Double DQN's workers never read it
         at = chosen["gradient_at"] = GRADIENT_AT if cfg.mode == "async" else "acting"
     if cfg.lr == 0:

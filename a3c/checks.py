@@ -132,8 +132,8 @@ def check_recurrent_options(cfg: Config) -> None:
         return
     if cfg.torso == "separate":
         raise ConfigError(f"--recurrent {cfg.recurrent} carries the shared features' state: it needs --torso shared")
-    # replayed steps, an anchor's or the trust region's states come without the state they were acted in
-    for name in ("sil_coef", "anchor_coef", "kl_limit", "kl_target"):
+    # an anchor's or the trust region's observations come without the state they were acted in
+    for name in ("anchor_coef", "kl_limit", "kl_target"):
         if getattr(cfg, name) > 0:
             raise ConfigError(f"{flag(name)} reads single observations without their state: not with --recurrent")
 

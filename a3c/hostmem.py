@@ -41,11 +41,11 @@ def slot_bytes(cfg, frame_shape: tuple[int, ...]) -> int:
     """What one stored step of a worker's memory costs (frame_shape: one frame of an observation's stack)."""
     import envs
     from a3c.dqn import ReplayMemory
-    from a3c.sil import EpisodeMemory
+    from a3c.sil import EpisodeMemory, state_size
 
     if cfg.algo == "ddqn":
         return ReplayMemory.slot_bytes(frame_shape)
-    return EpisodeMemory.slot_bytes(frame_shape, envs.action_shape(cfg.policy))
+    return EpisodeMemory.slot_bytes(frame_shape, envs.action_shape(cfg.policy), state_size(cfg))
 
 
 def worker_bytes(cfg, frame_shape: tuple[int, ...]) -> int:

@@ -57,16 +57,26 @@ class EpisodeMemory:
     # sampleable: no return yet, overwritten, or no action)
     SLOT: ClassVar[dict] = {"returns": np.float32, "priority": np.float64}
 
-    def __init__(self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int, action_shape=()):
+    def __init__(
+        self, capacity: int, frame_shape: tuple[int, ...], stack: int, seed: int, action_shape=(), state_size: int = 0
+    ):
+        """state_size: an LSTM's units (--recurrent): each step also keeps the (h, c) it was acted in."""
         self.memory = ReplayMemory(capacity, frame_shape, stack, seed, action_shape)
         self.returns = np.zeros(capacity, dtype=self.SLOT["returns"])
         self.priority = np.zeros(capacity, dtype=self.SLOT["priority"])
+        self.states = np.zeros((2, capacity, state_size), dtype=np.float32) if state_size else None
         self.pending: list[int] = []  # logical slots of the episode still running
         self.episode_start = True
 
     @classmethod
-    def slot_bytes(cls, frame_shape: tuple[int, ...], action_shape=()) -> int:
-        return ReplayMemory.slot_bytes(frame_shape, action_shape) + sum(np.dtype(d).itemsize for d in cls.SLOT.values())
+    def slot_bytes(cls, frame_shape: tuple[int, ...], action_shape=(), state_size: int = 0) -> int:
+        fields = sum(np.dtype(d).itemsize for d in cls.SLOT.values())
+        return ReplayMemory.slot_bytes(frame_shape, action_shape) + fields + 2 * 4 * state_size
+
+    @property
+    def nbytes(self) -> int:
+        held = self.memory.nbytes + self.returns.nbytes + self.priority.nbytes
+        return held + (0 if self.states is None else self.states.nbytes)
 
     def _observe(self, frame_stack: np.ndarray, first: bool) -> int:
         memory = self.memory
@@ -79,13 +89,17 @@ class EpisodeMemory:
                 self.priority[old % memory.capacity] = 0.0
         return slot
 
-    def add(self, obs, actions, rewards, ended: bool, bootstrap: float, gamma: float, start_priority: float):
+    def add(self, obs, actions, rewards, ended: bool, bootstrap: float, gamma: float, start_priority: float,
+            states=None):  # fmt: skip
         """A segment: observations (one more than its actions), actions, scaled rewards; ended: its last
-        observation is its episode's last, and bootstrap is that episode's return after it."""
+        observation is its episode's last, and bootstrap is that episode's return after it; states: with an
+        LSTM, the (h, c) each action was taken in, a row per action."""
         memory = self.memory
         for t in range(len(actions)):
             slot = self._observe(obs[t], first=self.episode_start and t == 0)
             memory.acted_on(actions[t], rewards[t], terminated=False)
+            if self.states is not None:
+                self.states[:, slot % memory.capacity] = states[0][t], states[1][t]
             self.pending.append(slot)
         self.episode_start = False
         if not ended:
@@ -106,16 +120,17 @@ class SelfImitation:
         """action_shape: the env's action space's, () for a discrete action, (3,) for --policy beta's."""
         self.cfg = cfg
         per_env = cfg.sil_capacity // envs
-        self.memories = [EpisodeMemory(per_env, frame_shape, stack, seed + j, action_shape) for j in range(envs)]
+        size = state_size(cfg)
+        self.memories = [EpisodeMemory(per_env, frame_shape, stack, seed + j, action_shape, size) for j in range(envs)]
         self.rng = np.random.default_rng(seed)
         self.max_priority = 1.0  # the largest draw weight given so far: a new step's
 
     @property
     def nbytes(self) -> int:
-        return sum(m.memory.nbytes + m.returns.nbytes + m.priority.nbytes for m in self.memories)
+        return sum(m.nbytes for m in self.memories)
 
-    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float) -> None:
-        self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority)
+    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float, states=None) -> None:
+        self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority, states)
 
     def step(self, model, segments, bootstraps):
         """Store a rollout's segments (bootstraps: the critic's value of each one's last observation), then
@@ -123,12 +138,14 @@ class SelfImitation:
         imitated), or (None, 0.0) while nothing is sampleable."""
         for j, (segment, value) in enumerate(zip(segments, bootstraps)):
             bootstrap = 0.0 if segment.terminated else float(value)
-            self.add(j, segment.obs, segment.actions, segment.rewards, segment.ended, bootstrap)
+            self.add(j, segment.obs, segment.actions, segment.rewards, segment.ended, bootstrap, segment.states)
         drawn = self.sample(self.cfg.sil_batch)
         if drawn is None:
             return None, 0.0
-        obs, actions, returns = self.batch(*drawn)
-        logits, values = model(obs)
+        obs, actions, returns, states = self.batch(*drawn)
+        # an LSTM reads each drawn step from the state it was acted in, as the acting weights left it (R2D2's
+        # stored state); the weights since then would have left a slightly different one
+        logits, values = model(obs) if states is None else model.step(obs, states)[:2]
         loss, share = sil_loss(logits, values, actions, returns, self.cfg.sil_value_coef, self.cfg.policy)
         self.reprioritize(*drawn, (returns - values.detach()).clamp(min=0.0).numpy())
         return loss, share
@@ -145,6 +162,8 @@ class SelfImitation:
             arrays[f"m{j}_capacity"] = np.array(m.memory.capacity)
             arrays[f"m{j}_stack"] = np.array(m.memory.stack)
             arrays[f"m{j}_returns"], arrays[f"m{j}_priority"] = m.returns[:filled], m.priority[:filled]
+            if m.states is not None:
+                arrays[f"m{j}_states"] = m.states[:, :filled]
         return arrays
 
     def file_bytes(self) -> int:
@@ -192,6 +211,13 @@ class SelfImitation:
                     f"it holds actions of shape {actions_held.shape[1:]} ({actions_held.dtype}), this worker's are "
                     f"{actions_here.shape[1:]} ({actions_here.dtype}) (--policy changed?)"
                 )
+            states_held = data.get(f"m{j}_states")
+            size_held = 0 if states_held is None else states_held.shape[-1]
+            size_here = 0 if m.states is None else m.states.shape[-1]
+            if size_held != size_here:
+                raise ValueError(
+                    f"it holds LSTM states of {size_held} units a step, this worker's are {size_here} (--recurrent changed?)"
+                )
             if not whole and len(frames_held) != min(int(data[f"m{j}_added"]), capacity):
                 raise ValueError(f"its memory {j} holds {len(frames_held)} slots of the {capacity} it says it filled")
         for j, m in enumerate(self.memories):
@@ -201,6 +227,8 @@ class SelfImitation:
             m.memory.added = int(data[f"m{j}_added"])
             m.returns[:filled], m.priority[:filled] = data[f"m{j}_returns"], data[f"m{j}_priority"]
             m.returns[filled:], m.priority[filled:] = 0.0, 0.0
+            if m.states is not None:
+                m.states[:, :filled] = data[f"m{j}_states"]
             m.pending, m.episode_start = [], True
         self.max_priority = float(data["max_priority"])
         return int(data["frames_trained"])
@@ -222,8 +250,8 @@ class SelfImitation:
         return flat // per, flat % per
 
     def batch(self, which, slots):
-        """(observations, actions, returns) of the drawn steps, as tensors."""
-        obs, actions, returns = [], [], []
+        """(observations, actions, returns, LSTM states (h, c) or None) of the drawn steps, as tensors."""
+        obs, actions, returns, states = [], [], [], []
         for j, memory in enumerate(self.memories):
             mine = slots[which == j]
             if not len(mine):
@@ -234,10 +262,14 @@ class SelfImitation:
             obs.append(ring.stacks(logical))
             actions.append(ring.actions[mine])
             returns.append(memory.returns[mine])
+            if memory.states is not None:
+                states.append(memory.states[:, mine])
+        held = torch.from_numpy(np.concatenate(states, axis=1)) if states else None
         return (
             torch.from_numpy(np.concatenate(obs)),
             torch.from_numpy(np.concatenate(actions)),
             torch.from_numpy(np.concatenate(returns).astype(np.float32)),
+            None if held is None else (held[0], held[1]),
         )
 
     def reprioritize(self, which, slots, gaps: np.ndarray) -> None:
@@ -247,6 +279,11 @@ class SelfImitation:
             mine = which == j
             memory.priority[slots[mine]] = weights[mine]
         self.max_priority = max(self.max_priority, float(weights.max(initial=0.0)))
+
+
+def state_size(cfg) -> int:
+    """The floats of h (and of c) a stored step keeps: an LSTM's units, or 0 without one."""
+    return cfg.hidden_size if getattr(cfg, "recurrent", "none") == "lstm" else 0
 
 
 def disk_budget(directory: Path) -> int:

@@ -84,7 +84,8 @@ class Segment(NamedTuple):
     terminated: bool
     ended: bool
     log_probs: np.ndarray | None = None  # --gradient-at latest: each action's log-probability when it was taken
-    state: tuple[torch.Tensor, torch.Tensor] | None = None  # --recurrent: the LSTM's (h, c) at its first step
+    # --recurrent: the LSTM's (h, c) each action was taken in, a row per action (the gradient reads from the first)
+    states: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 class Stats(NamedTuple):
@@ -197,7 +198,7 @@ class Rollout:
         frames, episodes = 0, []
         running = list(range(count))
         state = self.state
-        started = None if state is None else (state[0].clone(), state[1].clone())
+        kept = None if state is None else torch.empty(2, count, cfg.n_steps, state[0].shape[1])
         for t in range(cfg.n_steps):
             for j in running:
                 obs[j, t] = self.obs[j]
@@ -205,6 +206,7 @@ class Rollout:
                 if state is None:
                     logits, _ = self.model(torch.from_numpy(obs[running, t]))
                 else:
+                    kept[0, running, t], kept[1, running, t] = state[0][running], state[1][running]
                     logits, _, (h, c) = self.model.step(
                         torch.from_numpy(obs[running, t]), (state[0][running], state[1][running])
                     )
@@ -247,9 +249,9 @@ class Rollout:
             n = steps[j]
             scaled = rewards[j, :n] * cfg.reward_scale
             acted = None if behaviour is None else behaviour[j, :n]
-            began = None if started is None else (started[0][j : j + 1], started[1][j : j + 1])
+            acted_in = None if kept is None else (kept[0, j, :n], kept[1, j, :n])
             segments.append(
-                Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted, began)
+                Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted, acted_in)
             )
         return segments, frames, episodes
 
@@ -276,7 +278,7 @@ class Rollout:
             if self.state is None:
                 logits, values = self.model(torch.from_numpy(obs))
             else:
-                began = [torch.cat(part) for part in zip(*(s.state for s in segments))]
+                began = [torch.cat([s.states[k][:1] for s in segments]) for k in (0, 1)]
                 logits, values = self.model.unroll(torch.from_numpy(obs), [len(s.obs) for s in segments], began)
         finally:
             self.dormant.recording = False

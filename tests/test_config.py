@@ -56,7 +56,6 @@ def test_cli_sets_fields():
         (["--spin-frames", "-1"], "--spin-frames"),
         (["--gae-lambda", "1.5"], "--gae-lambda"),
         (["--recurrent", "lstm", "--torso", "separate"], "--recurrent"),
-        (["--recurrent", "lstm", "--sil-coef", "1"], "--sil-coef"),
         (["--recurrent", "lstm", "--anchor-coef", "1"], "--anchor-coef"),
         (["--recurrent", "lstm", "--kl-limit", "0.01"], "--kl-limit"),
         (["--recurrent", "lstm", "--algo", "ddqn"], "--recurrent"),

@@ -123,7 +123,7 @@ def test_an_lstm_policy_trains_and_is_scored(mpirun, tmp_path):
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     cfg, model, _ = load_model(run_dir / "checkpoints" / "last.pt")
-    assert cfg.recurrent == "lstm" and model.recurrent and cfg.sil_coef == 0.0
+    assert cfg.recurrent == "lstm" and model.recurrent and cfg.sil_coef == 1.0  # the default, with its states
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["rejected_gradients"] == 0 and summary["updates"] > 0
     out = tmp_path / "lstm.json"

@@ -6,10 +6,11 @@ import pytest
 import torch
 from test_returns import scripted_rollout
 
-from a3c.auto import auto_settings
 from a3c.config import Config
 from a3c.evaluate import run_episode
+from a3c.hostmem import worker_bytes
 from a3c.model import ActorCritic
+from a3c.sil import SelfImitation
 
 SHAPE = (4, 96, 96)
 
@@ -57,24 +58,25 @@ def test_unrolled_sequences_match_stepping_each_from_its_own_state():
         lstm(obs)  # a single-observation forward would silently forget the state
 
 
-def test_a_rollout_begins_in_the_state_its_episode_left_and_a_reset_zeroes_it(monkeypatch):
+def test_each_action_keeps_the_state_it_was_taken_in_and_a_reset_zeroes_it(monkeypatch):
     # 13 frames at repeat 2: agent steps of 2 frames, the 7th of 1, then the episode ends. 3 steps a rollout:
     # rollouts of 3, 3 and 1 step, then a new episode.
     rollout = scripted_rollout(monkeypatch, length=13, ending="terminated", n_steps=3, recurrent="lstm")
     first, second, third, fourth = (rollout.collect()[0][0] for _ in range(4))
     assert [len(s.actions) for s in (first, second, third, fourth)] == [3, 3, 1, 3]
     assert third.ended and not second.ended
-    zeros = torch.zeros(1, 256)
-    for state in (first.state, fourth.state):
-        assert torch.equal(state[0], zeros) and torch.equal(state[1], zeros)
-    # by hand: the LSTM stepped over the episode's observations so far, the bootstrap rows not among them
+    assert [len(s.states[0]) for s in (first, second, third, fourth)] == [3, 3, 1, 3]
+    for segment in (first, fourth):  # an episode's first step starts from nothing
+        assert not segment.states[0][0].any() and not segment.states[1][0].any()
+    # by hand: the LSTM stepped over the episode's observations before each action, the bootstrap rows not
+    # among them
     with torch.no_grad():
-        s = None
-        for segment, following in ((first, second), (second, third)):
+        s = (torch.zeros(1, 256), torch.zeros(1, 256))
+        for segment in (first, second, third):
             for t in range(len(segment.actions)):
+                torch.testing.assert_close(segment.states[0][t : t + 1], s[0])
+                torch.testing.assert_close(segment.states[1][t : t + 1], s[1])
                 _, _, s = rollout.model.step(torch.from_numpy(segment.obs[t : t + 1]), s)
-            torch.testing.assert_close(following.state[0], s[0])
-            torch.testing.assert_close(following.state[1], s[1])
     assert first.obs[0, 0, 0, 0] == 0 and second.obs[0, 0, 0, 0] == 6 and fourth.obs[0, 0, 0, 0] == 0
 
 
@@ -88,12 +90,12 @@ def test_the_gradient_reads_the_rollout_in_the_state_it_was_acted_in(monkeypatch
         rollout.model.actor.weight.mul_(1e4)  # a policy far from uniform, so that its state shows in it
     rollout.collect()  # so the next rollout starts from a state that is not zero
     segments, _, _ = rollout.collect()
-    assert segments[0].state[0].abs().sum() > 0
+    assert segments[0].states[0][0].abs().sum() > 0
     stats = rollout.gradient(segments)
     assert stats.importance == pytest.approx(1.0, abs=1e-6)
     assert np.abs(rollout.grad_msg.payload).sum() > 0
     # the same rollout read from a zero state is not what was acted on
-    forgot = segments[0]._replace(state=(torch.zeros(1, 256), torch.zeros(1, 256)))
+    forgot = segments[0]._replace(states=(torch.zeros(4, 256), torch.zeros(4, 256)))
     assert rollout.gradient([forgot]).importance < 0.99
 
 
@@ -103,8 +105,8 @@ def test_envs_of_one_worker_each_carry_their_own_state(monkeypatch):
     rollout.collect()
     segments, _, _ = rollout.collect()
     running, restarted = segments
-    assert running.state[0].abs().sum() > 0  # 3 steps into its episode
-    assert not restarted.state[0].any()  # its first episode ended in the first rollout (steps of 2, 2, 1 frames)
+    assert running.states[0][0].abs().sum() > 0  # 3 steps into its episode
+    assert not restarted.states[0][0].any()  # its first episode ended in the first rollout (steps of 2, 2, 1)
     stats = rollout.gradient(segments)
     assert np.isfinite(stats.policy_loss) and np.abs(rollout.grad_msg.payload).sum() > 0
 
@@ -137,6 +139,40 @@ def test_evaluation_clears_the_state_at_every_episode():
     assert act.cleared == 3
 
 
-def test_auto_leaves_self_imitation_off_with_an_lstm():
-    assert auto_settings(Config(recurrent="lstm"), workers=2)["sil_coef"] == 0.0
-    assert auto_settings(Config(), workers=2)["sil_coef"] == 1.0
+def test_self_imitation_replays_a_step_in_the_state_it_was_acted_in(tmp_path):
+    cfg = Config(recurrent="lstm", hidden_size=8, sil_coef=1.0, sil_capacity=2008, gamma=0.5)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    obs = np.arange(4 * 4 * 2 * 2, dtype=np.uint8).reshape(4, 4, 2, 2)
+    h, c = torch.arange(24.0).reshape(3, 8), -torch.arange(24.0).reshape(3, 8)
+    # three actions, then the episode ends: rewards 1, 0, 2 give returns 1.5, 1 and 2 with gamma 0.5
+    sil.add(0, obs, np.array([0, 1, 2]), np.array([1.0, 0.0, 2.0], np.float32), True, 0.0, (h, c))
+    _, actions, returns, (h_back, c_back) = sil.batch(np.zeros(2, np.int64), np.array([2, 0]))
+    assert actions.tolist() == [2, 0] and returns.tolist() == [2.0, 1.5]
+    assert torch.equal(h_back, h[[2, 0]]) and torch.equal(c_back, c[[2, 0]])
+    # the states go to disk with the memory and come back; a memory without them refuses the file
+    path = tmp_path / "sil-rank1.npz"
+    sil.save(path, frames=100)
+    back = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    assert back.load(path) == 100
+    np.testing.assert_array_equal(back.memories[0].states, sil.memories[0].states)
+    plain = SelfImitation(Config(hidden_size=8, sil_coef=1.0, sil_capacity=2008), (2, 2), 4, envs=1, seed=0)
+    with pytest.raises(ValueError, match="--recurrent changed"):
+        plain.load(path)
+
+
+def test_a_stored_step_costs_its_two_state_vectors():
+    # h and c, 256 float32 each: 2 * 256 * 4 = 2,048 bytes beside the 9,243 of a plain self-imitation step
+    assert worker_bytes(Config(sil_coef=1.0, recurrent="lstm"), (96, 96)) == 50_000 * (9243 + 2048)
+    memory = SelfImitation(Config(sil_coef=1.0, recurrent="lstm", sil_capacity=2000), (96, 96), 4, envs=1, seed=0)
+    assert memory.nbytes == 2000 * (9243 + 2048)
+
+
+def test_a_recurrent_worker_imitates_its_own_past_steps(monkeypatch):
+    # a critic of V = -5 everywhere: every return of the scripted env (rewards of 1) beats it
+    rollout = scripted_rollout(monkeypatch, length=12, ending="terminated", n_steps=3, value=-5.0, recurrent="lstm",
+                               sil_coef=1.0, sil_capacity=2000)  # fmt: skip
+    first = rollout.gradient(rollout.collect()[0])
+    assert first.sil_share == 0.0  # the episode has not ended: no step has a return yet
+    after = rollout.gradient(rollout.collect()[0])  # 12 frames, steps of 2: the second rollout ends it
+    assert after.sil_share == 1.0 and after.sil_loss != 0.0
+    assert rollout.sil.memories[0].states[0, :3].any()  # its steps after the first were acted with a state

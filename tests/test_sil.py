@@ -81,7 +81,7 @@ def test_stacks_match_gymnasiums_across_segments_episodes_and_the_ring():
     for slot in sampleable:
         logical = ring.added - 1 - ((ring.added - 1 - slot) % ring.capacity)
         assert logical - 3 >= ring.added - ring.capacity or ring.first[(logical - np.arange(4)) % 31].any()
-        obs, actions, _ = sil.batch(np.array([0]), np.array([slot]))
+        obs, actions, _, _ = sil.batch(np.array([0]), np.array([slot]))
         np.testing.assert_array_equal(obs[0].numpy(), seen[logical], err_msg=f"slot {slot}")
         assert int(actions[0]) == int(seen[logical][-1, 0, 0]) % 3
     # the slots whose stacks reach into overwritten frames are never drawn
@@ -183,8 +183,9 @@ def test_a_saved_memory_comes_back_whole_and_the_running_episode_does_not(tmp_pa
         np.testing.assert_array_equal(m.priority, priority)
         np.testing.assert_array_equal(m.returns, returns)
         assert m.memory.added == added and m.pending == [] and m.episode_start
-    for a, b in zip(back.batch(which, slots), drawn):
+    for a, b in zip(back.batch(which, slots)[:3], drawn[:3]):
         np.testing.assert_array_equal(a.numpy(), b.numpy())
+    assert drawn[3] is None  # no LSTM, no states
     # the resumed env's first observation starts an episode: its stack is its own frame four times, as
     # FrameStackObservation gives at a reset, never the frames of the episode cut off by the stop
     first = np.full((4, 2, 2), 77, np.uint8)
@@ -236,7 +237,7 @@ def test_a_beta_policys_memory_holds_its_continuous_actions_and_imitates_them():
     obs = np.arange(4 * 4 * 4, dtype=np.uint8).reshape(4, 4, 2, 2)  # 3 steps and the episode's last observation
     actions = np.array([[0.1, 0.9, 0.0], [0.5, 0.25, 0.75], [1e-6, 1 - 1e-6, 0.3]], dtype=np.float32)
     memory.add(obs, actions, np.array([1.0, 2.0, 3.0], np.float32), True, 0.0, cfg.gamma, start_priority=1.0)
-    _, got, returns = sil.batch(np.zeros(3, dtype=np.int64), np.arange(3))
+    _, got, returns, _ = sil.batch(np.zeros(3, dtype=np.int64), np.arange(3))
     assert got.dtype == torch.float32 and got.tolist() == torch.from_numpy(actions).tolist()
     assert returns.tolist() == [1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3]
     logits = torch.full((1, 6), float(np.log(np.e - 1)), requires_grad=True)

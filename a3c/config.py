@@ -248,10 +248,11 @@ class Config:
     """categorical: a softmax over --action-set's discrete actions; beta: a Beta distribution over each of
     CarRacing's own continuous steer, gas and brake (as PPO with a Beta policy; --action-set does not apply)"""
     recurrent: Literal["none", "lstm"] = "none"
-    """lstm: an LSTM cell between the dense layer and the heads, its state carried from step to step of an
-    episode (zeroed at each reset) and, in the gradient, through a rollout's steps from the state the rollout
-    began with (truncated back-propagation through time); so the policy can remember what the frame stack no
-    longer shows, such as which way the road ran before a spin. none: the policy reads the frame stack alone"""
+    """lstm: an LSTM cell on the dense layer's features, its output added to them before the heads, its state
+    carried from step to step of an episode (zeroed at each reset) and, in the gradient, through a rollout's
+    steps from the state the rollout began with (truncated back-propagation through time); so the policy can
+    remember what the frame stack no longer shows, such as which way the road ran before a spin. none: the
+    policy reads the frame stack alone"""
     torso: Literal["shared", "separate"] = "shared"
     """shared: the policy and value heads read one torso (the A3C paper's); separate: each has its own conv
     torso and dense layer, so the value error's gradient cannot change the features the policy reads (twice

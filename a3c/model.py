@@ -140,11 +140,14 @@ class ActorCritic(nn.Module):
         """n_actions: the discrete actions, or with policy="beta" the action's dimensions; critic_torso_scale:
         the factor on the value error's gradient where it enters the shared features (--critic-torso-scale);
         pixel_center: subtracted from the pixels scaled to [0, 1] (--pixel-center); recurrent="lstm": an LSTM
-        cell between the dense layer and both heads (--recurrent)."""
+        cell on the dense layer's features, its output added to them before both heads (--recurrent)."""
         super().__init__()
         self.policy, self.critic_torso_scale, self.pixel_center = policy, critic_torso_scale, pixel_center
         self.torso, self.dense = features(obs_shape, model, hidden_size, ACTIVATIONS[activation], norm)
-        # registered right after the dense layer, so the flat parameter order is torso, dense, LSTM, heads
+        # registered right after the dense layer, so the flat parameter order is torso, dense, LSTM, heads. The
+        # heads read the features plus the cell's output: the cell's h lies in (-1, 1) and starts near 0, so read
+        # alone it gave the heads too small an input to learn from in 0.4 M frames (runs/EXPERIMENTS.md); added,
+        # the network starts as the feed-forward one and the cell adds what the frames do not show.
         self.memory = nn.LSTMCell(hidden_size, hidden_size) if recurrent == "lstm" else None
         # separate: the value head reads features of its own, which the value error's gradient cannot move
         # under the policy (both parameter sets still travel in one flat buffer)
@@ -191,8 +194,9 @@ class ActorCritic(nn.Module):
         if self.memory is None:
             return (*self.forward(obs), None)
         x = scaled_pixels(obs, self.pixel_center)
-        h, c = self.memory(self.dense(self.torso(x)), state)
-        return (*self._heads(x, h), (h, c))
+        inputs = self.dense(self.torso(x))
+        h, c = self.memory(inputs, state)
+        return (*self._heads(x, inputs + h), (h, c))
 
     def unroll(self, obs: torch.Tensor, lengths, state=None) -> tuple[torch.Tensor, torch.Tensor]:
         """(logits, values) of consecutive sequences, one per env: obs holds sum(lengths) rows, sequence i's
@@ -213,7 +217,7 @@ class ActorCritic(nn.Module):
             start += n
         if start != len(obs):
             raise ValueError(f"the sequences' lengths add up to {start}, obs has {len(obs)} rows")
-        return self._heads(x, torch.cat(hidden))
+        return self._heads(x, inputs + torch.cat(hidden))
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)[1]

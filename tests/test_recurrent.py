@@ -81,8 +81,9 @@ def test_each_action_keeps_the_state_it_was_taken_in_and_a_reset_zeroes_it(monke
 
 
 def test_the_gradient_reads_the_rollout_in_the_state_it_was_acted_in(monkeypatch):
-    """At unchanged weights, --gradient-at latest's ratio pi_now / pi_acted is exactly 1 only if the gradient's
-    pass gives every step the logits its action was drawn from: the same LSTM state, row by row."""
+    """--gradient-at latest keeps each action's log-probability as drawn: the rollout's first state, run
+    through its observations, gives every action that log-probability again, a zero state does not, and the
+    gradient unrolls from exactly that first state."""
     rollout = scripted_rollout(
         monkeypatch, length=100, ending="running", n_steps=4, recurrent="lstm", gradient_at="latest"
     )
@@ -90,13 +91,23 @@ def test_the_gradient_reads_the_rollout_in_the_state_it_was_acted_in(monkeypatch
         rollout.model.actor.weight.mul_(1e4)  # a policy far from uniform, so that its state shows in it
     rollout.collect()  # so the next rollout starts from a state that is not zero
     segments, _, _ = rollout.collect()
-    assert segments[0].states[0][0].abs().sum() > 0
+    (segment,) = segments
+    first = (segment.states[0][:1], segment.states[1][:1])
+    assert first[0].abs().sum() > 0
+    obs, taken = torch.from_numpy(segment.obs), torch.from_numpy(segment.actions)
+    with torch.no_grad():
+        for state, same in ((first, True), (None, False)):
+            logits = rollout.model.unroll(obs, [len(obs)], state)[0][:-1]  # the last row is the bootstrap's
+            again = torch.log_softmax(logits, -1)[torch.arange(4), taken].numpy()
+            assert np.allclose(again, segment.log_probs, rtol=1e-5, atol=1e-6) is same
+    seen, unroll = [], rollout.model.unroll
+    monkeypatch.setattr(
+        rollout.model, "unroll", lambda o, lengths, state: seen.append(state) or unroll(o, lengths, state)
+    )
     stats = rollout.gradient(segments)
+    assert torch.equal(seen[0][0], first[0]) and torch.equal(seen[0][1], first[1])
     assert stats.importance == pytest.approx(1.0, abs=1e-6)
     assert np.abs(rollout.grad_msg.payload).sum() > 0
-    # the same rollout read from a zero state is not what was acted on
-    forgot = segments[0]._replace(states=(torch.zeros(4, 256), torch.zeros(4, 256)))
-    assert rollout.gradient([forgot]).importance < 0.99
 
 
 def test_envs_of_one_worker_each_carry_their_own_state(monkeypatch):

@@ -43,3 +43,9 @@ def test_self_imitation_is_measured_once_its_memory_can_be_drawn_from():
     with pytest.raises(SystemExit) as refused:
         worker.main(["--algo", "ddqn", "--sil-coef", "1"])
     assert refused.value.code == 2
+
+
+def test_options_of_a3c_alone_are_refused_with_ddqn(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        worker.main(["--algo", "ddqn", "--recurrent", "lstm"])
+    assert exit_info.value.code == 2 and "--recurrent are A3C's" in capsys.readouterr().err

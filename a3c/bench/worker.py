@@ -6,6 +6,7 @@
     python -m a3c.bench.worker --action-repeat 4 --envs-per-worker 1 4   # one env against four, batched
     python -m a3c.bench.worker --action-repeat 4 --algo a3c ddqn         # A3C's worker against Double DQN's
     python -m a3c.bench.worker --action-repeat 4 --sil-coef 0 1          # the cost of self-imitation
+    python -m a3c.bench.worker --action-repeat 4 --recurrent none lstm   # the cost of an LSTM
 
 All settings run one after another in this process, so their ratios are comparable. Unless an option says
 otherwise, the worker is the default recipe's: self-imitation at --sil-coef 1 and gradients at the latest
@@ -30,6 +31,7 @@ def measure(
     envs_per_worker: int = 1,
     algo: str = "a3c",
     sil_coef: float = 0.0,
+    recurrent: str = "none",
 ) -> dict:
     import torch
 
@@ -56,6 +58,7 @@ def measure(
             envs_per_worker=envs_per_worker,
             sil_coef=sil_coef,
             gradient_at=auto.GRADIENT_AT,
+            recurrent=recurrent,
         )
         worker = Rollout(cfg, rank=1)
         while worker.sil and not worker.sil.sampleable():  # self-imitation draws from ended episodes only
@@ -94,6 +97,7 @@ def measure(
         "anchor_coef": anchor_coef,
         "envs_per_worker": envs_per_worker,
         "sil_coef": sil_coef,
+        "recurrent": recurrent,
         "frames_per_s": frames / total,
         "gradients_per_s": rollouts / total,
         "env_share": env_time / total,
@@ -222,30 +226,38 @@ def main(argv=None) -> int:
     p.add_argument(
         "--sil-coef", type=float, nargs="+", default=None, help=f"each value is one setting (default {SIL_COEF:g})"
     )
+    p.add_argument(
+        "--recurrent", nargs="+", default=["none"], choices=["none", "lstm"], help="each value is one setting"
+    )
     p.add_argument("--limits", action="store_true", help="also time each part of a step alone, and their sum")
     args = p.parse_args(argv)
     if min(args.envs_per_worker) < 1:
         p.error(f"--envs-per-worker must be at least 1, got {min(args.envs_per_worker)}")
-    if "ddqn" in args.algo and (args.anchor_coef != [0.0] or args.envs_per_worker != [1] or args.sil_coef is not None):
-        p.error("--anchor-coef, --envs-per-worker and --sil-coef are A3C's: measure them without --algo ddqn")
+    a3c_only = args.anchor_coef != [0.0] or args.envs_per_worker != [1] or args.sil_coef is not None
+    if "ddqn" in args.algo and (a3c_only or args.recurrent != ["none"]):
+        p.error(
+            "--anchor-coef, --envs-per-worker, --sil-coef and --recurrent are A3C's: measure them without --algo ddqn"
+        )
     args.sil_coef = args.sil_coef or [SIL_COEF]
     if min(args.sil_coef) < 0:
         p.error(f"--sil-coef must be >= 0, got {min(args.sil_coef)}")
     print(
-        f"{'algo':>5} {'repeat':>6} {'anchor':>6} {'envs':>4} {'sil':>4} {'frames/s':>9} {'env':>6} {'act':>6} "
-        f"{'grad':>6}"
+        f"{'algo':>5} {'repeat':>6} {'anchor':>6} {'envs':>4} {'sil':>4} {'memory':>6} {'frames/s':>9} {'env':>6} "
+        f"{'act':>6} {'grad':>6}"
     )
     for k in args.action_repeat:
         single = None
         for algo in args.algo:
             for coef in args.anchor_coef:
                 for count in args.envs_per_worker:
-                    for sil in args.sil_coef:  # only A3C's: --algo ddqn with it is refused above
-                        r = measure(k, args.seconds, coef, count, algo, sil)
-                        if count == 1 and algo == "a3c" and coef == 0 and sil == args.sil_coef[-1]:
+                    # only A3C's: --algo ddqn with them is refused above
+                    for sil, memory in ((sil, memory) for sil in args.sil_coef for memory in args.recurrent):
+                        r = measure(k, args.seconds, coef, count, algo, sil, memory)
+                        one = count == 1 and algo == "a3c" and coef == 0 and memory == "none"
+                        if one and sil == args.sil_coef[-1]:
                             single = r  # the setting the parts below describe
                         print(
-                            f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {sil:>4g} {r['frames_per_s']:9.1f} "
+                            f"{algo:>5} {k:>6} {coef:>6g} {count:>4} {sil:>4g} {memory:>6} {r['frames_per_s']:9.1f} "
                             f"{100 * r['env_share']:5.1f}% {100 * r['forward_share']:5.1f}% "
                             f"{100 * r['gradient_share']:5.1f}%",
                             flush=True,

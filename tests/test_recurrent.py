@@ -187,3 +187,14 @@ def test_a_recurrent_worker_imitates_its_own_past_steps(monkeypatch):
     after = rollout.gradient(rollout.collect()[0])  # 12 frames, steps of 2: the second rollout ends it
     assert after.sil_share == 1.0 and after.sil_loss != 0.0
     assert rollout.sil.memories[0].states[0, :3].any()  # its steps after the first were acted with a state
+
+
+def test_a_feed_forward_checkpoint_cannot_start_an_lstm_run():
+    from pathlib import Path
+
+    from a3c.config import ConfigError
+    from a3c.train import checked_checkpoint
+
+    reference = Path(__file__).parent.parent / "runs" / "reference" / "model.pt"
+    with pytest.raises(ConfigError, match="--init-from: .* --recurrent none, this run's options give lstm"):
+        checked_checkpoint(reference, Config(recurrent="lstm"), "--init-from", "this run's options give")

@@ -98,16 +98,16 @@ def test_existing_run_dir_is_not_overwritten(mpirun, tmp_path):
     assert (tmp_path / "config.json").read_text() == "{}"
 
 
-def test_a_beta_policy_trains_and_is_scored_with_continuous_actions(mpirun, tmp_path):
-    run_dir = tmp_path / "beta"
-    args = f"--policy beta --total-frames 800 --run-dir {run_dir} --log-interval 1 --seed 4".split()
+def train_then_score(mpirun, tmp_path, name: str, options: str):
+    """800 frames of `./mpirun.sh -n 3 OPTIONS`, then one fast episode of its last.pt scored by a3c.evaluate:
+    (config, model, checkpoint) as load_model reads them back."""
+    run_dir = tmp_path / name
+    args = f"{options} --total-frames 800 --run-dir {run_dir} --log-interval 1 --seed 4".split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    cfg, model, state = load_model(run_dir / "checkpoints" / "last.pt")
-    assert cfg.policy == "beta" and state["n_actions"] == 3 and model.actor.out_features == 6
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["rejected_gradients"] == 0 and summary["updates"] > 0
-    out = tmp_path / "beta.json"
+    out = tmp_path / f"{name}.json"
     result = subprocess.run(
         [sys.executable, "-m", "a3c.evaluate", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "1",
          "--json", str(out), "--fast"],
@@ -115,25 +115,17 @@ def test_a_beta_policy_trains_and_is_scored_with_continuous_actions(mpirun, tmp_
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     assert -150 < json.loads(out.read_text())["mean"] < 1000
+    return load_model(run_dir / "checkpoints" / "last.pt")
+
+
+def test_a_beta_policy_trains_and_is_scored_with_continuous_actions(mpirun, tmp_path):
+    cfg, model, state = train_then_score(mpirun, tmp_path, "beta", "--policy beta")
+    assert cfg.policy == "beta" and state["n_actions"] == 3 and model.actor.out_features == 6
 
 
 def test_an_lstm_policy_trains_and_is_scored(mpirun, tmp_path):
-    run_dir = tmp_path / "lstm"
-    args = f"--recurrent lstm --total-frames 800 --run-dir {run_dir} --log-interval 1 --seed 4".split()
-    result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    cfg, model, _ = load_model(run_dir / "checkpoints" / "last.pt")
+    cfg, model, _ = train_then_score(mpirun, tmp_path, "lstm", "--recurrent lstm")
     assert cfg.recurrent == "lstm" and model.recurrent and cfg.sil_coef == 1.0  # the default, with its states
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["rejected_gradients"] == 0 and summary["updates"] > 0
-    out = tmp_path / "lstm.json"
-    result = subprocess.run(
-        [sys.executable, "-m", "a3c.evaluate", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "1",
-         "--json", str(out), "--fast"],
-        capture_output=True, text=True, timeout=600, check=False,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert -150 < json.loads(out.read_text())["mean"] < 1000
 
 
 def test_a_worker_with_several_envs_sends_one_gradient_for_all(mpirun, tmp_path):

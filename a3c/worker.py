@@ -206,10 +206,9 @@ class Rollout:
                 if state is None:
                     logits, _ = self.model(torch.from_numpy(obs[running, t]))
                 else:
-                    kept[0, running, t], kept[1, running, t] = state[0][running], state[1][running]
-                    logits, _, (h, c) = self.model.step(
-                        torch.from_numpy(obs[running, t]), (state[0][running], state[1][running])
-                    )
+                    acting = state[0][running], state[1][running]
+                    kept[0, running, t], kept[1, running, t] = acting
+                    logits, _, (h, c) = self.model.step(torch.from_numpy(obs[running, t]), acting)
                     state[0][running], state[1][running] = h, c
                 action = sample_action(logits, cfg.policy)
                 # a float32 Beta sample can round to exactly 0 or 1, where the density (and its log) is 0

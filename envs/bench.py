@@ -85,6 +85,7 @@ def driven(checkpoint, frames: int, seed: int = 0) -> tuple[int, list[tuple[int,
     episodes, total = [], 0
     while total < frames:
         obs, _ = env.reset(seed=seed + len(episodes))
+        act.new_episode()  # an LSTM driver starts each episode remembering nothing, as in evaluation
         played = []
         while True:
             a = act(obs)

@@ -57,3 +57,23 @@ def test_taking_turns_in_chunks_drives_the_same_workload_as_one_run():
     bench.side_by_side(parts, chunk=40)
     assert [p.frames for p in parts] == [whole.frames] * 2
     assert [p.reward for p in parts] == [whole.reward] * 2
+
+
+def test_an_lstm_driver_starts_every_episode_afresh(tmp_path):
+    """The second episode of a drive is the one a fresh drive from its seed makes: the state the first episode
+    left in the LSTM is cleared at the reset, as a3c.evaluate clears it."""
+    torch.manual_seed(0)
+    cfg = Config(action_repeat=4, recurrent="lstm")
+    model = ActorCritic((4, 96, 96), 4, recurrent="lstm")
+    with torch.no_grad():  # a cell whose state matters: large enough weights that h moves the greedy action
+        model.memory.weight_hh.normal_(0, 0.5)
+        model.actor.weight.normal_(0, 1.0)
+    path = tmp_path / "model.pt"
+    state = {"model": model.state_dict(), "optimizer": {}, "frames": 0, "updates": 0, "config": cfg.to_dict()}
+    state.update(obs_shape=[4, 96, 96], n_actions=4)
+    checkpoint.save(path, state)
+    _, episodes = bench.driven(path, 1100)
+    (first, _), (second, played) = episodes[:2]
+    _, alone = bench.driven(path, len(played), seed=second)
+    assert (first, second) == (0, 1) and alone[0][0] == 1
+    np.testing.assert_array_equal(alone[0][1], played)

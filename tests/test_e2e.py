@@ -12,6 +12,10 @@ from a3c.checkpoint import load_model
 from a3c.config import worker_seed
 from a3c.model import build_model
 
+RUNS = Path(__file__).parents[1] / "runs"
+# the reference model has an LSTM; a default run starts from the feed-forward model it replaced
+FEED_FORWARD_MODEL = RUNS / "baseline" / "reference-spin12" / "model.pt"
+
 TAGS = {
     "charts/episodic_return", "charts/episodic_length", "charts/fps", "charts/learning_rate",
     "losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/grad_norm",
@@ -186,17 +190,17 @@ def test_workers_bound_each_step_with_the_lr_rank_0_tags_its_parameters_with(mpi
 
 
 def test_a_run_started_from_a_network_keeps_its_frozen_torso(mpirun, tmp_path):
-    """--init-from the shipped model with --freeze conv: a new run (frames from 0, its own config.json) whose
+    """--init-from a shipped model with --freeze conv: a new run (frames from 0, its own config.json) whose
     torso is still the model's, bit for bit, at the end, while the layers after it have trained."""
     from a3c.checkpoint import load
 
-    model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
+    model = FEED_FORWARD_MODEL
     run_dir = tmp_path / "run"
     args = f"--total-frames 1200 --run-dir {run_dir} --init-from {model} --freeze conv --seed 3".split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     start, end = load(model)["model"], load(run_dir / "checkpoints" / "last.pt")
-    assert 1200 <= end["frames"] < 10_000  # counted from 0, not from the model's 4.5 M
+    assert 1200 <= end["frames"] < 10_000  # counted from 0, not from the model's 6 M
     torso = [k for k in start if k.startswith("torso.")]
     assert torso and all(torch.equal(start[k], end["model"][k]) for k in torso)
     assert not torch.equal(start["dense.0.weight"], end["model"]["dense.0.weight"])
@@ -204,11 +208,11 @@ def test_a_run_started_from_a_network_keeps_its_frozen_torso(mpirun, tmp_path):
 
 
 def test_during_the_critic_warmup_only_the_critic_trains(mpirun, tmp_path):
-    """--init-from the shipped model with --critic-warmup past the budget: every weight but the value head's is
+    """--init-from a shipped model with --critic-warmup past the budget: every weight but the value head's is
     the model's, bit for bit, at the end, and the value head has trained."""
     from a3c.checkpoint import load
 
-    model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
+    model = FEED_FORWARD_MODEL
     run_dir = tmp_path / "run"
     args = f"--total-frames 1200 --run-dir {run_dir} --init-from {model} --critic-warmup 100000 --seed 3".split()
     result = mpirun(3, "-m", "a3c.train", *args, timeout=600)
@@ -219,10 +223,11 @@ def test_during_the_critic_warmup_only_the_critic_trains(mpirun, tmp_path):
 
 
 def test_init_from_refuses_what_cannot_start_the_run_in_one_line(mpirun, tmp_path):
-    model = Path(__file__).parents[1] / "runs" / "reference" / "model.pt"
+    model = FEED_FORWARD_MODEL
     for args, message in [
         (["--init-from", str(tmp_path / "nowhere.pt")], "--init-from"),
         (["--init-from", str(model), "--hidden-size", "128"], "holds a network with --hidden-size 256"),
+        (["--init-from", str(RUNS / "reference" / "model.pt")], "holds a network with --recurrent lstm"),
         (["--freeze", "conv"], "give --init-from CHECKPOINT"),
     ]:
         run_dir = tmp_path / f"run{len(args)}{len(message)}"

@@ -195,6 +195,6 @@ def test_a_feed_forward_checkpoint_cannot_start_an_lstm_run():
     from a3c.config import ConfigError
     from a3c.train import checked_checkpoint
 
-    reference = Path(__file__).parent.parent / "runs" / "reference" / "model.pt"
+    reference = Path(__file__).parent.parent / "runs" / "baseline" / "reference-spin12" / "model.pt"
     with pytest.raises(ConfigError, match="--init-from: .* --recurrent none, this run's options give lstm"):
         checked_checkpoint(reference, Config(recurrent="lstm"), "--init-from", "this run's options give")

@@ -1,6 +1,7 @@
 """The collapse finder behind `a3c.tools.plot --dips` and the table behind comparing runs, on made-up curves."""
 
 import numpy as np
+import pytest
 
 from a3c.tools.plot import dips
 
@@ -68,3 +69,15 @@ def test_dips_prints_a_fall_that_never_came_back(tmp_path, capsys):
     assert main([str(tmp_path), "--dips", "50", "--window", "2"]) == 0
     # the mean of 2 is 50 at frame 6,000 (not past the depth), 0 from 7,000 on, and still there at the end
     assert capsys.readouterr().out.splitlines()[1].split() == ["7,000", "7,000", "-", "100.0"]
+
+
+@pytest.mark.parametrize("tool", ["plot", "efficiency"])
+def test_a_picture_name_matplotlib_cannot_write_is_refused_before_any_work(tool, tmp_path, capsys):
+    from a3c.tools import efficiency, plot
+
+    main = {"plot": plot.main, "efficiency": efficiency.main}[tool]
+    with pytest.raises(SystemExit) as e:
+        main([str(tmp_path / "no-such-run"), "--out", str(tmp_path / "table.txt")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--out" in err and "table.txt" in err and "Traceback" not in err
+    assert not (tmp_path / "table.txt").exists()

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a3c.tools.plot import episode_curve, moving_average
+from a3c.tools.plot import episode_curve, moving_average, picture_problem
 
 NAME = re.compile(r"^w(\d+)-(.+)-seed(\d+)$")
 EVAL_AT = re.compile(r"eval-(\d+(?:\.\d+)?)M\.json")  # an evaluation at X M frames, mid-budget or at the end
@@ -223,6 +223,8 @@ def main(argv=None) -> int:
         help="also E(W) against this variant's 2-worker runs, after each variant's own (e.g. the default's)",
     )  # fmt: skip
     args = p.parse_args(argv)
+    if problem := picture_problem("--out", args.out):
+        p.error(problem)
     try:
         candidates = [(d, "") for d in sorted(args.folder.iterdir()) if d.is_dir()] if args.folder else []
         for item in args.run:

@@ -198,6 +198,19 @@ def plot_scores(eval_json: Path, out: Path) -> None:
     fig.savefig(out, dpi=90)
 
 
+def picture_problem(option: str, path: Path | None) -> str:
+    """'' for a picture name matplotlib can write (or none given), else the one-line reason: checked before any
+    work, so a typo in the name is not found after the reading and the plotting."""
+    if path is None:
+        return ""
+    from matplotlib.figure import Figure
+
+    formats = Figure().canvas.get_supported_filetypes()
+    if path.suffix.lstrip(".").lower() not in formats:
+        return f"{option} {path}: not a picture name matplotlib can write (.png, .svg, .pdf, ...)"
+    return ""
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="a3c.tools.plot", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", type=Path, nargs="+", help="one run, or several to compare")
@@ -227,6 +240,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if len(args.run_dir) > 1 and (args.dips is not None or args.eval or args.trace):
         p.error("--dips, --trace and --eval take one run")
+    problem = picture_problem("--out", args.out) or picture_problem("--hist", args.hist)
+    if problem:
+        p.error(problem)
     try:
         if len(args.run_dir) > 1:
             curves = {}

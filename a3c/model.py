@@ -84,6 +84,35 @@ def scaled_pixels(obs: torch.Tensor, center: float = 0.0) -> torch.Tensor:
     return x.sub_(center) if center else x
 
 
+_SEQUENCE_LSTMS: dict[tuple[int, int], nn.LSTM] = {}
+_CELL_NAMES = {
+    "weight_ih_l0": "weight_ih",
+    "weight_hh_l0": "weight_hh",
+    "bias_ih_l0": "bias_ih",
+    "bias_hh_l0": "bias_hh",
+}
+
+
+def run_cell(cell: nn.LSTMCell, inputs: torch.Tensor, lengths: list[int], state) -> torch.Tensor:
+    """The cell's h at every row of consecutive sequences (sequence i: `lengths[i]` rows of inputs, from row i
+    of state's (h, c)), the same as stepping it row by row. torch's LSTM kernel runs on the cell's own
+    parameters (torch.func.functional_call), so a gradient's pass costs one call, not one Python step a row,
+    and the parameters keep the cell's names in checkpoints. Acting keeps the cell itself: on a single row
+    nn.LSTM is several times slower."""
+    key = (cell.input_size, cell.hidden_size)
+    if key not in _SEQUENCE_LSTMS:  # a template whose own parameters are never used
+        _SEQUENCE_LSTMS[key] = nn.LSTM(*key)
+    params = {name: getattr(cell, own) for name, own in _CELL_NAMES.items()}
+    hx = (state[0][None], state[1][None])
+    if len(lengths) == 1:
+        out, _ = torch.func.functional_call(_SEQUENCE_LSTMS[key], params, (inputs[:, None], hx))
+        return out[:, 0]
+    packed = nn.utils.rnn.pack_sequence(torch.split(inputs, lengths), enforce_sorted=False)
+    out, _ = torch.func.functional_call(_SEQUENCE_LSTMS[key], params, (packed, hx))
+    padded, _ = nn.utils.rnn.pad_packed_sequence(out)  # (longest, sequences, hidden), in the given order
+    return torch.cat([padded[:n, i] for i, n in enumerate(lengths)])
+
+
 def orthogonal(layer: nn.Module, gain: float) -> nn.Module:
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)
@@ -205,19 +234,12 @@ class ActorCritic(nn.Module):
         the rows before it in its sequence and back-propagates into them."""
         if self.memory is None:
             return self.forward(obs)
+        if sum(lengths) != len(obs):
+            raise ValueError(f"the sequences' lengths add up to {sum(lengths)}, obs has {len(obs)} rows")
         x = scaled_pixels(obs, self.pixel_center)
         inputs = self.dense(self.torso(x))
         h0, c0 = self.initial_state(len(lengths)) if state is None else state
-        hidden, start = [], 0
-        for i, n in enumerate(lengths):
-            h, c = h0[i : i + 1], c0[i : i + 1]
-            for t in range(start, start + n):
-                h, c = self.memory(inputs[t : t + 1], (h, c))
-                hidden.append(h)
-            start += n
-        if start != len(obs):
-            raise ValueError(f"the sequences' lengths add up to {start}, obs has {len(obs)} rows")
-        return self._heads(x, inputs + torch.cat(hidden))
+        return self._heads(x, inputs + run_cell(self.memory, inputs, list(lengths), (h0, c0)))
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)[1]

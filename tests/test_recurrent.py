@@ -58,6 +58,32 @@ def test_unrolled_sequences_match_stepping_each_from_its_own_state():
         lstm(obs)  # a single-observation forward would silently forget the state
 
 
+def test_the_unrolled_gradient_is_the_gradient_of_stepping_row_by_row():
+    """unroll runs torch's sequence kernel on the cell's parameters; its gradient, into the cell, the layers
+    before it and the starting state, is the one the row-by-row steps give (sequences of 3 and 2 rows, so the
+    longer comes first and the packing reorders nothing, and of 2 and 3, where it does)."""
+    for lengths in ([3, 2], [2, 3]):
+        lstm, obs = lstm_network(), frames(5)
+        state = (torch.randn(2, 256, requires_grad=True), torch.randn(2, 256, requires_grad=True))
+        logits, values = lstm.unroll(obs, lengths, state)
+        (logits.square().sum() + values.sum()).backward()
+        fused = [p.grad.clone() for p in lstm.parameters()] + [state[0].grad.clone(), state[1].grad.clone()]
+        lstm.zero_grad()
+        state[0].grad = state[1].grad = None
+        outs, start = [], 0
+        for i, n in enumerate(lengths):
+            s = (state[0][i : i + 1], state[1][i : i + 1])
+            for t in range(start, start + n):
+                out, value, s = lstm.step(obs[t : t + 1], s)
+                outs.append((out, value))
+            start += n
+        sum(out.square().sum() + value.sum() for out, value in outs).backward()
+        stepped = [p.grad for p in lstm.parameters()] + [state[0].grad, state[1].grad]
+        assert lstm.memory.weight_hh.grad.abs().sum() > 0
+        for a, b in zip(fused, stepped):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
 def test_each_action_keeps_the_state_it_was_taken_in_and_a_reset_zeroes_it(monkeypatch):
     # 13 frames at repeat 2: agent steps of 2 frames, the 7th of 1, then the episode ends. 3 steps a rollout:
     # rollouts of 3, 3 and 1 step, then a new episode.

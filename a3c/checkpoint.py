@@ -90,6 +90,29 @@ def load_model(path: Path):
     return cfg, model, state
 
 
+def load_network(model: torch.nn.Module, weights: dict) -> list[str]:
+    """Copy a checkpoint's network weights into model, which may be the same network with an LSTM cell added
+    (--init-from a feed-forward checkpoint into a --recurrent lstm run); returns the names of the cell's
+    weights where the checkpoint had none.
+
+    Such a cell starts silent: all its weights 0, except a forget-gate bias of 1. Its candidate gate is then
+    tanh(0) = 0, so its state and output stay exactly 0 and the network acts as the feed-forward one, bit for
+    bit (the heads read the features plus the cell's output). The candidate gate's weights still get a gradient
+    (through the input and output gates, both 0.5), so the cell starts to learn from the first update. A cell
+    at torch's random initialisation instead moved the loaded policy: measured in runs/EXPERIMENTS.md."""
+    missing, unexpected = model.load_state_dict(weights, strict=False)
+    cell = getattr(model, "memory", None)
+    cell_names = set() if cell is None else {f"memory.{name}" for name, _ in cell.named_parameters()}
+    if unexpected or (missing and set(missing) != cell_names):
+        model.load_state_dict(weights)  # raises, naming what does not fit
+    if missing:
+        with torch.no_grad():
+            for p in cell.parameters():
+                p.zero_()
+            cell.bias_ih[cell.hidden_size : 2 * cell.hidden_size] = 1.0  # gate order: input, forget, cell, output
+    return missing
+
+
 def params_digest(params: np.ndarray) -> str:
     """sha256 of a flat float32 parameter vector, to show two copies of a network are the same bits."""
     return hashlib.sha256(np.ascontiguousarray(params, dtype=np.float32).tobytes()).hexdigest()

@@ -42,7 +42,8 @@ class Config:
     the saved ones (not those that shape the network)"""
     init_from: str = ""
     """a checkpoint whose network weights start this new run: a new run folder, a new optimizer, frames from 0
-    (not a resume); its network options must be this run's"""
+    (not a resume); its network options must be this run's, except that a feed-forward network can start a
+    --recurrent lstm run (the cell starts fresh)"""
     freeze: Literal["none", "conv"] = "none"
     """conv: the convolutional torso keeps --init-from's weights, bit for bit, for the whole run; the workers
     compute no gradient for it and rank 0's optimizer does not hold it; none: every weight trains"""

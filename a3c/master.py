@@ -50,7 +50,7 @@ class Master(Modes, Reporting):
         flatten_parameters(self.model, self.params, self.grads)
         self.flat = torch.from_numpy(self.params)
         if cfg.init_from and resume is None:
-            self.model.load_state_dict(checkpoint.load(Path(cfg.init_from))["model"])
+            checkpoint.load_network(self.model, checkpoint.load(Path(cfg.init_from))["model"])
         # --freeze: the leading elements (the conv torso) are never stepped, so the optimizer holds only the rest
         self.frozen = frozen_size(self.model, cfg.freeze)
         self.trainable = self.flat[self.frozen :]

@@ -25,9 +25,10 @@ def fail(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
-def checked_checkpoint(path, cfg, option: str, against: str) -> dict:
+def checked_checkpoint(path, cfg, option: str, against: str, adds_memory: bool = False) -> dict:
     """The checkpoint at path, refused in one line (ConfigError naming `option`) if it cannot be read or holds
-    a network other than the one cfg builds; `against` names where cfg's value comes from, with its verb."""
+    a network other than the one cfg builds; `against` names where cfg's value comes from, with its verb.
+    adds_memory: a feed-forward network fits a --recurrent lstm config too (the cell starts fresh)."""
     import envs
     from a3c.checkpoint import CheckpointError, load_model
 
@@ -36,6 +37,8 @@ def checked_checkpoint(path, cfg, option: str, against: str) -> dict:
     except CheckpointError as e:
         raise ConfigError(f"{option}: {e}") from None
     for name in rundir.NETWORK_OPTIONS:
+        if name == "recurrent" and adds_memory and (saved.recurrent, cfg.recurrent) == ("none", "lstm"):
+            continue
         if getattr(saved, name) != getattr(cfg, name):
             raise ConfigError(
                 f"{option}: {path} holds a network with {config.flag(name)} {getattr(saved, name)}, "
@@ -104,7 +107,7 @@ def prepare(argv: list[str], world_size: int, hosts=None):
             from pathlib import Path
 
             path = Path(cfg.init_from)
-            init = rundir.init_record(path, checked_checkpoint(path, cfg, "--init-from", "this run's options give"))
+            init = rundir.init_record(path, checked_checkpoint(path, cfg, "--init-from", "this run's options give", adds_memory=True))
         run_dir = cfg.resolved_run_dir()
         rundir.check_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -207,6 +207,23 @@ def test_a_run_started_from_a_network_keeps_its_frozen_torso(mpirun, tmp_path):
     assert json.loads((run_dir / "config.json").read_text())["config"]["init_from"] == str(model)
 
 
+def test_a_feed_forward_network_starts_an_lstm_run_with_a_silent_cell(mpirun, tmp_path):
+    """--init-from the feed-forward model with --recurrent lstm --freeze conv: the run trains its new cell from
+    the silent start (all 0 but the forget gate's bias), and the torso stays the model's, bit for bit."""
+    from a3c.checkpoint import load
+
+    model = FEED_FORWARD_MODEL
+    run_dir = tmp_path / "run"
+    args = f"--total-frames 1200 --run-dir {run_dir} --init-from {model} --recurrent lstm --freeze conv --seed 3"
+    result = mpirun(3, "-m", "a3c.train", *args.split(), timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    start, end = load(model)["model"], load(run_dir / "checkpoints" / "last.pt")["model"]
+    torso = [k for k in start if k.startswith("torso.")]
+    assert torso and all(torch.equal(start[k], end[k]) for k in torso)
+    assert end["memory.weight_ih"].abs().sum() > 0  # it left the silent start
+    assert not torch.equal(start["dense.0.weight"], end["dense.0.weight"])
+
+
 def test_during_the_critic_warmup_only_the_critic_trains(mpirun, tmp_path):
     """--init-from a shipped model with --critic-warmup past the budget: every weight but the value head's is
     the model's, bit for bit, at the end, and the value head has trained."""

@@ -215,12 +215,47 @@ def test_a_recurrent_worker_imitates_its_own_past_steps(monkeypatch):
     assert rollout.sil.memories[0].states[0, :3].any()  # its steps after the first were acted with a state
 
 
-def test_a_feed_forward_checkpoint_cannot_start_an_lstm_run():
+def test_only_init_from_may_add_an_lstm_to_a_feed_forward_checkpoint():
+    """--init-from a feed-forward network into a --recurrent lstm run is accepted (the cell starts fresh); a
+    resume cannot add one, and an LSTM network cannot start a run without its cell."""
     from pathlib import Path
 
     from a3c.config import ConfigError
     from a3c.train import checked_checkpoint
 
-    reference = Path(__file__).parent.parent / "runs" / "baseline" / "reference-spin12" / "model.pt"
-    with pytest.raises(ConfigError, match="--init-from: .* --recurrent none, this run's options give lstm"):
-        checked_checkpoint(reference, Config(recurrent="lstm"), "--init-from", "this run's options give")
+    runs = Path(__file__).parent.parent / "runs"
+    feed_forward, lstm = runs / "baseline" / "reference-spin12" / "model.pt", runs / "reference" / "model.pt"
+    lstm_cfg = Config(recurrent="lstm", spin_frames=12)
+    assert checked_checkpoint(feed_forward, lstm_cfg, "--init-from", "gives", adds_memory=True)["frames"] > 0
+    with pytest.raises(ConfigError, match="--resume: .* --recurrent none, the run's config.json says lstm"):
+        checked_checkpoint(feed_forward, lstm_cfg, "--resume", "the run's config.json says")
+    with pytest.raises(ConfigError, match="--init-from: .* --recurrent lstm, gives none"):
+        checked_checkpoint(lstm, Config(spin_frames=12), "--init-from", "gives", adds_memory=True)
+
+
+def test_an_added_cell_starts_silent_so_the_network_acts_as_the_feed_forward_one():
+    """load_network puts a feed-forward network's weights into the same network with a cell: the cell's output
+    is exactly 0 from any observations, so logits and values are the feed-forward network's, bit for bit. Its
+    candidate gate still gets a gradient, so it can learn; other missing weights are refused."""
+    from a3c.checkpoint import load_network
+
+    torch.manual_seed(0)
+    plain = ActorCritic(SHAPE, 5)
+    lstm = lstm_network(seed=1)
+    assert sorted(load_network(lstm, plain.state_dict())) == [
+        "memory.bias_hh", "memory.bias_ih", "memory.weight_hh", "memory.weight_ih",
+    ]  # fmt: skip
+    obs = frames(6)
+    logits, values = lstm.unroll(obs, [4, 2])
+    with torch.no_grad():
+        expected_logits, expected_values = plain(obs)
+        state = lstm.initial_state(1)
+        for t in range(3):  # acting, a row at a time from an episode's start: the state stays 0
+            out, value, state = lstm.step(obs[t : t + 1], state)
+            assert torch.equal(out, plain(obs[t : t + 1])[0]) and not state[0].any() and not state[1].any()
+    assert torch.equal(logits.detach(), expected_logits) and torch.equal(values.detach(), expected_values)
+    (logits.square().sum() + values.sum()).backward()
+    candidate = lstm.memory.weight_ih.grad[512:768]  # gate order: input, forget, candidate, output
+    assert candidate.abs().sum() > 0 and lstm.memory.weight_ih.grad[:512].abs().sum() == 0
+    with pytest.raises(RuntimeError, match="actor.weight"):
+        load_network(lstm_network(), {k: v for k, v in plain.state_dict().items() if k != "actor.weight"})

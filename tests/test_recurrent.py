@@ -252,7 +252,9 @@ def test_an_added_cell_starts_silent_so_the_network_acts_as_the_feed_forward_one
         state = lstm.initial_state(1)
         for t in range(3):  # acting, a row at a time from an episode's start: the state stays 0
             out, value, state = lstm.step(obs[t : t + 1], state)
-            assert torch.equal(out, plain(obs[t : t + 1])[0]) and not state[0].any() and not state[1].any()
+            alone = plain(obs[t : t + 1])
+            assert torch.equal(out, alone[0]) and torch.equal(value, alone[1])
+            assert not state[0].any() and not state[1].any()
     assert torch.equal(logits.detach(), expected_logits) and torch.equal(values.detach(), expected_values)
     (logits.square().sum() + values.sum()).backward()
     candidate = lstm.memory.weight_ih.grad[512:768]  # gate order: input, forget, candidate, output

@@ -107,7 +107,9 @@ def prepare(argv: list[str], world_size: int, hosts=None):
             from pathlib import Path
 
             path = Path(cfg.init_from)
-            init = rundir.init_record(path, checked_checkpoint(path, cfg, "--init-from", "this run's options give", adds_memory=True))
+            init = rundir.init_record(
+                path, checked_checkpoint(path, cfg, "--init-from", "this run's options give", adds_memory=True)
+            )
         run_dir = cfg.resolved_run_dir()
         rundir.check_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -76,6 +76,11 @@ class Config:
     """training episodes end (terminated: no bootstrap, so the rest of the lap's value is lost where the car spun)
     once the car has faced more than 90 degrees away from the road's direction for this many env frames in a row,
     as after a spin in a hairpin taken too fast; 0: never. Evaluation always plays the stock episode"""
+    skip_penalty: float = 0.0
+    """training rewards only: each tile the car passes without touching (behind the furthest tile reached round
+    the loop) costs this many times a tile's reward on the step the car passes it, and is paid back if the car
+    goes back for it, so a cut corner is priced (1 + this) times the tiles it skips, at the step of the cut;
+    0: the raw reward. The logged returns stay raw, and evaluation always plays the stock episode"""
     action_set: Literal["default", "stock5", "graded"] = "default"
     """discrete actions: default = accelerate, brake (0.8), left, right; stock5 = gymnasium's discrete CarRacing
     set; graded = the default's four, then coast, half gas and a soft brake (0.3)"""
@@ -376,6 +381,7 @@ PREDATED = {
     "sil_priority": 0.6,
     "stall_frames": 0,
     "spin_frames": 0,
+    "skip_penalty": 0.0,
     "gae_lambda": 1.0,
     "recurrent": "none",
 }

@@ -3,8 +3,8 @@
 Two envs give the same game. `CarRacing-v3` is gymnasium's stock env; `FastCarRacing-v0` (envs/car_racing.py)
 is pixel-identical to it and holds the action repeat inside, so skipped frames are simulated but not drawn.
 
-Wrapper order matters. `EpisodeFrames` sits directly on the env, so episode returns are the raw reward and
-lengths are frames, whatever wraps it. Grayscale and stacking come after the action repeat, so only the frame
+Wrapper order matters. `EpisodeFrames` sits under every wrapper that changes the reward, so episode returns
+are the raw reward and lengths are frames, whatever wraps it. Grayscale and stacking come after the action repeat, so only the frame
 the agent sees is converted.
 """
 
@@ -116,6 +116,53 @@ class NoProgressLimit(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+class SkipPenalty(gym.Wrapper):
+    """For training only: a tile the car passes without touching costs `penalty` times a tile's reward (1000/N)
+    on the step the car first touches a tile beyond it, and the charge is paid back if the car goes back for
+    it. So a lap's shaped return is the raw one less `penalty` × the reward of the tiles still skipped at its
+    end: the same order of laps as the raw reward, with a skip priced (1 + penalty) times, and charged on the
+    step of the cut instead of as rewards that never come. Progress counts forwards round the loop only: a tile
+    up to half the loop ahead of the furthest one reached moves it, so the loop's last tiles, which the car's
+    rear can touch at the start, are behind. The reward EpisodeFrames logs underneath stays raw, and scoring
+    never uses it: a3c.evaluate plays the stock episode."""
+
+    def __init__(self, env: gym.Env, penalty: float):
+        super().__init__(env)
+        self.penalty = penalty
+
+    def reset(self, **kwargs):
+        out = super().reset(**kwargs)
+        self.game = self.env.unwrapped
+        n = len(self.game.road)
+        self.furthest, self.seen, self.charged = 0, np.zeros(n, bool), np.zeros(n, bool)
+        self.charge = self.penalty * 1000.0 / len(self.game.track)  # stock pays 1000/N a tile
+        self._update()  # the tiles under the car before its first step
+        return out
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        skipped, repaid = self._update()
+        info["skipped_tiles"] = int(self.charged.sum())
+        return obs, float(reward) - self.charge * (skipped - repaid), terminated, truncated, info
+
+    def _update(self) -> tuple[int, int]:
+        """(tiles charged, tiles paid back) by the first touches since the last call."""
+        visited = np.fromiter((t.road_visited for t in self.game.road), bool, len(self.game.road))
+        new = np.flatnonzero(visited & ~self.seen)
+        self.seen = visited
+        repaid = int(self.charged[new].sum())
+        self.charged[new] = False
+        n, skipped = len(visited), 0
+        ahead = [int(i) for i in new if 0 < (i - self.furthest) % n <= n // 2]
+        if ahead:
+            top = max(ahead, key=lambda i: (i - self.furthest) % n)
+            between = (self.furthest + 1 + np.arange((top - self.furthest) % n - 1)) % n
+            missed = between[~visited[between]]
+            self.charged[missed], skipped = True, len(missed)
+            self.furthest = top
+        return skipped, repaid
+
+
 def heading_error(car_angle: float, track_beta: float) -> float:
     """|angle| in [0, pi] between the car's nose and the track's direction at a track point.
 
@@ -205,11 +252,13 @@ def make_env(
     domain_randomize: bool = False,
     stall_frames: int = 0,
     spin_frames: int = 0,
+    skip_penalty: float = 0.0,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
-    every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's (0: none)."""
+    every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's, skip_penalty: SkipPenalty's
+    (0: none)."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -223,6 +272,8 @@ def make_env(
         if spin_frames:
             env = SpinLimit(env, spin_frames)
         env = EpisodeFrames(env)
+        if skip_penalty:  # outside EpisodeFrames, which logs the raw reward
+            env = SkipPenalty(env, skip_penalty)
         if policy == "beta":
             env = UnitBoxActions(env)
         elif policy != "continuous":
@@ -241,6 +292,7 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("domain_randomize", getattr(cfg, "colors", "stock") == "random")
     kwargs.setdefault("stall_frames", getattr(cfg, "stall_frames", 0))
     kwargs.setdefault("spin_frames", getattr(cfg, "spin_frames", 0))
+    kwargs.setdefault("skip_penalty", getattr(cfg, "skip_penalty", 0.0))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

@@ -54,6 +54,8 @@ def test_cli_sets_fields():
         (["--envs-per-worker", "0"], "--envs-per-worker"),
         (["--stall-frames", "-1"], "--stall-frames"),
         (["--spin-frames", "-1"], "--spin-frames"),
+        (["--skip-penalty", "-1"], "--skip-penalty"),
+        (["--skip-penalty", "nan"], "--skip-penalty"),
         (["--gae-lambda", "1.5"], "--gae-lambda"),
         (["--recurrent", "lstm", "--torso", "separate"], "--recurrent"),
         (["--recurrent", "lstm", "--anchor-coef", "1"], "--anchor-coef"),

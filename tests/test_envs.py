@@ -2,6 +2,7 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium.envs.box2d.car_racing import CarRacing
 
 import envs
@@ -208,5 +209,97 @@ def test_a_car_that_finds_no_new_tile_for_stall_frames_is_truncated_in_training_
     assert "NoProgressLimit" in wrappers(env)
     assert "NoProgressLimit" not in wrappers(envs.make_env_from_config(Config())())
     assert "NoProgressLimit" not in wrappers(make_eval_env(cfg)) and "NoProgressLimit" not in wrappers(
+        make_eval_env(cfg, fast=True)
+    )
+
+
+class _Tiles(gym.Env):
+    """A loop of 10 tiles that each step touches the tiles it is told to, paying stock's 1000/N for a first touch."""
+
+    observation_space = gym.spaces.Discrete(1)
+    action_space = gym.spaces.Discrete(1)
+
+    def __init__(self):
+        self.track = [None] * 10
+
+    def reset(self, seed=None, options=None):
+        self.road = [type("Tile", (), {"road_visited": False})() for _ in self.track]
+        return 0, {}
+
+    def step(self, touched):
+        reward = 0.0
+        for i in touched:
+            reward += 0.0 if self.road[i].road_visited else 100.0
+            self.road[i].road_visited = True
+        return 0, reward, False, False, {}
+
+
+def test_a_skipped_tile_costs_its_reward_at_the_cut_and_is_paid_back_when_the_car_goes_back_for_it():
+    env = envs.SkipPenalty(_Tiles(), penalty=0.5)  # 0.5 x 100 = 50 a skipped tile
+    env.reset()
+    for i in (0, 9):  # the start: the car on tile 0, its rear on the loop's last tile, which is behind it
+        env.unwrapped.road[i].road_visited = True
+    env._update()  # as reset sees the tiles its own first world step touched
+    # (tiles touched this step, raw reward, shaped reward, tiles charged and not yet paid back)
+    steps = [
+        ([1], 100, 100, 0),  # the next tile
+        ([4], 100, 100 - 2 * 50, 2),  # a cut past 2 and 3
+        ([3], 100, 100 + 50, 1),  # back for 3
+        ([5, 6, 8], 300, 300 - 50, 2),  # 7 passed in the same step
+        ([8], 0, 0, 2),  # touched again: nothing
+        ([2], 100, 100 + 50, 1),
+    ]
+    shaped_total = 0.0
+    for touched, raw, shaped, charged in steps:
+        _, reward, _, _, info = env.step(touched)
+        assert reward == shaped and info["skipped_tiles"] == charged, (touched, reward, info)
+        shaped_total += reward
+    raw_total = sum(raw for _, raw, _, _ in steps)
+    assert shaped_total == raw_total - 0.5 * 100 * 1  # less the penalty on tile 7, still skipped at the end
+
+
+def test_driving_the_wrong_way_round_the_loop_is_charged_once_past_half_and_paid_back_tile_by_tile():
+    env = envs.SkipPenalty(_Tiles(), penalty=1.0)
+    env.reset()
+    env.unwrapped.road[0].road_visited = True
+    env._update()
+    rewards = [env.step([i])[1] for i in (9, 8, 7, 6, 5)]
+    assert rewards == [100] * 4 + [100 - 100 * 4]  # 5 is half the loop ahead: 1-4 count as passed
+    rewards = [env.step([i])[1] for i in (4, 3, 2, 1)]
+    assert rewards == [200] * 4  # each paid back as the car reaches it
+
+
+def frames_return(env) -> float:
+    while not isinstance(env, envs.EpisodeFrames):
+        env = env.env
+    return env.episode_return
+
+
+def test_the_skip_penalty_wraps_outside_the_logged_raw_return_in_training_only():
+    cfg = Config(skip_penalty=1.0)
+    env = envs.make_env_from_config(cfg)()
+    names = wrappers(env)
+    assert names.index("SkipPenalty") < names.index("EpisodeFrames")  # outer first: EpisodeFrames sees raw
+    env.reset(seed=4)
+    game = env.unwrapped
+    brake = envs.ACTION_SETS["default"].index((0.0, 0.0, 0.8))
+    env.step(brake)  # stock pays the tiles under the car at the start on the first step
+    visited = {i for i, t in enumerate(game.road) if t.road_visited}
+    assert visited <= {0, 1, 2, len(game.road) - 1}, visited
+    for i in (10, 11):  # as if the car had cut across to tile 11, ahead of it on the first straight
+        game.road[i].road_visited = True
+    before = frames_return(env)
+    _, reward, _, _, info = env.step(brake)
+    now = {i for i, t in enumerate(game.road) if t.road_visited}
+    touched = now - visited - {10, 11}  # by the car, rolling on at the start: the two set by hand pay nothing
+    assert touched <= set(range(1, 10)), touched
+    tile = 1000 / len(game.track)
+    raw = -0.1 * 4 + len(touched) * tile
+    assert frames_return(env) - before == pytest.approx(raw)  # the logged return: raw
+    behind = set(range(1, 10)) - now
+    assert len(behind) >= 6 and info["skipped_tiles"] == len(behind)
+    assert reward == pytest.approx(raw - len(behind) * tile)
+    assert "SkipPenalty" not in wrappers(envs.make_env_from_config(Config())())
+    assert "SkipPenalty" not in wrappers(make_eval_env(cfg)) and "SkipPenalty" not in wrappers(
         make_eval_env(cfg, fast=True)
     )

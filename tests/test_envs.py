@@ -224,21 +224,27 @@ class _Tiles(gym.Env):
 
     def reset(self, seed=None, options=None):
         self.road = [type("Tile", (), {"road_visited": False})() for _ in self.track]
+        self.tile_visited_count = 0
         return 0, {}
+
+    def mark(self, *tiles):
+        """Touches tiles the way stock's contact listener does: visited, and counted once."""
+        for i in tiles:
+            self.tile_visited_count += not self.road[i].road_visited
+            self.road[i].road_visited = True
 
     def step(self, touched):
         reward = 0.0
         for i in touched:
             reward += 0.0 if self.road[i].road_visited else 100.0
-            self.road[i].road_visited = True
+            self.mark(i)
         return 0, reward, False, False, {}
 
 
 def test_a_skipped_tile_costs_its_reward_at_the_cut_and_is_paid_back_when_the_car_goes_back_for_it():
     env = envs.SkipPenalty(_Tiles(), penalty=0.5)  # 0.5 x 100 = 50 a skipped tile
     env.reset()
-    for i in (0, 9):  # the start: the car on tile 0, its rear on the loop's last tile, which is behind it
-        env.unwrapped.road[i].road_visited = True
+    env.unwrapped.mark(0, 9)  # the start: the car on tile 0, its rear on the loop's last tile, which is behind it
     env._update()  # as reset sees the tiles its own first world step touched
     # (tiles touched this step, raw reward, shaped reward, tiles charged and not yet paid back)
     steps = [
@@ -261,7 +267,7 @@ def test_a_skipped_tile_costs_its_reward_at_the_cut_and_is_paid_back_when_the_ca
 def test_driving_the_wrong_way_round_the_loop_is_charged_once_past_half_and_paid_back_tile_by_tile():
     env = envs.SkipPenalty(_Tiles(), penalty=1.0)
     env.reset()
-    env.unwrapped.road[0].road_visited = True
+    env.unwrapped.mark(0)
     env._update()
     rewards = [env.step([i])[1] for i in (9, 8, 7, 6, 5)]
     assert rewards == [100] * 4 + [100 - 100 * 4]  # 5 is half the loop ahead: 1-4 count as passed
@@ -288,6 +294,7 @@ def test_the_skip_penalty_wraps_outside_the_logged_raw_return_in_training_only()
     assert visited <= {0, 1, 2, len(game.road) - 1}, visited
     for i in (10, 11):  # as if the car had cut across to tile 11, ahead of it on the first straight
         game.road[i].road_visited = True
+        game.tile_visited_count += 1  # as stock's contact listener counts a first touch
     before = frames_return(env)
     _, reward, _, _, info = env.step(brake)
     now = {i for i, t in enumerate(game.road) if t.road_visited}

@@ -135,7 +135,7 @@ class SkipPenalty(gym.Wrapper):
         self.game = self.env.unwrapped
         n = len(self.game.road)
         self.furthest, self.seen, self.charged = 0, np.zeros(n, bool), np.zeros(n, bool)
-        self.count, self.skipped = -1, 0
+        self.count = -1
         self.charge = self.penalty * 1000.0 / len(self.game.track)  # stock pays 1000/N a tile
         self._update()  # the tiles under the car before its first step
         return out
@@ -143,7 +143,7 @@ class SkipPenalty(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         skipped, repaid = self._update()
-        info["skipped_tiles"] = self.skipped
+        info["skipped_tiles"] = int(self.charged.sum())
         return obs, float(reward) - self.charge * (skipped - repaid), terminated, truncated, info
 
     def _update(self) -> tuple[int, int]:
@@ -164,7 +164,6 @@ class SkipPenalty(gym.Wrapper):
             missed = between[~visited[between]]
             self.charged[missed], skipped = True, len(missed)
             self.furthest = top
-        self.skipped = int(self.charged.sum())
         return skipped, repaid
 
 

@@ -6,7 +6,16 @@ import typing
 from pathlib import Path
 from typing import Literal
 
-from a3c.config import AUTO, DEFAULTS, LAP_RETURN, MAX_ENVS_PER_WORKER, Config, ConfigError, flag
+from a3c.config import (
+    AUTO,
+    DEFAULTS,
+    LAP_RETURN,
+    MAX_ENVS_PER_WORKER,
+    MAX_ROAD_CONTRAST,
+    Config,
+    ConfigError,
+    flag,
+)
 
 # Options that only one algorithm reads: given to the other, they are refused (check_algo_options).
 A3C_ONLY = (
@@ -65,6 +74,10 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"--stall-frames must be at least 0 (0: off), got {cfg.stall_frames}")
     if cfg.spin_frames < 0:
         raise ConfigError(f"--spin-frames must be at least 0 (0: off), got {cfg.spin_frames}")
+    if not 1 <= cfg.road_contrast <= MAX_ROAD_CONTRAST:
+        raise ConfigError(f"--road-contrast must be in [1, {MAX_ROAD_CONTRAST}] (1: off), got {cfg.road_contrast}")
+    if cfg.road_contrast != 1 and cfg.colors == "random":
+        raise ConfigError("--road-contrast stretches the stock road's grey levels: it needs --colors stock")
     if cfg.freeze != "none" and not cfg.init_from:
         raise ConfigError(f"--freeze {cfg.freeze} keeps --init-from's weights; give --init-from CHECKPOINT")
     if not 0 <= cfg.pixel_center <= 1:

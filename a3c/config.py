@@ -22,6 +22,9 @@ from typing import Literal
 
 # The finished episodes a gradient message has room for: one per env of a worker.
 MAX_ENVS_PER_WORKER = 16
+MAX_ROAD_CONTRAST = (
+    12  # the road band spread 12 times takes 192 of the 256 levels: 64 are left for grass, car and kerbs
+)
 # About what a lap with every tile visited scores (1000 - 0.1 per frame): where --lr-return-start's scale ends.
 LAP_RETURN = 1000.0
 
@@ -81,6 +84,13 @@ class Config:
     the loop) costs this many times a tile's reward on the step the car passes it, and is paid back if the car
     goes back for it, so a cut corner is priced (1 + this) times the tiles it skips, at the step of the cut;
     0: the raw reward. The logged returns stay raw, and evaluation always plays the stock episode"""
+    road_contrast: float = 1.0
+    """in [1, 12]: the observation's gray levels 96-111, where the stock road lies, are spread this many times
+    wider, the levels outside them squeezed (monotonically) to fit 0-255. Stock draws a tile 0, 2.55 or 5.1
+    levels brighter (by its index mod 3) until the car first touches it, then plain road grey: a faint stripe
+    that tells the road not yet driven from the road behind, as when the car faces the wrong way after a spin.
+    Training and evaluation both see it, so it is part of the policy; it is tuned to the stock colours, so not
+    with --colors random. 1: gymnasium's grayscale unchanged"""
     action_set: Literal["default", "stock5", "graded"] = "default"
     """discrete actions: default = accelerate, brake (0.8), left, right; stock5 = gymnasium's discrete CarRacing
     set; graded = the default's four, then coast, half gas and a soft brake (0.3)"""
@@ -382,6 +392,7 @@ PREDATED = {
     "stall_frames": 0,
     "spin_frames": 0,
     "skip_penalty": 0.0,
+    "road_contrast": 1.0,
     "gae_lambda": 1.0,
     "recurrent": "none",
 }

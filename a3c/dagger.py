@@ -25,6 +25,7 @@ from a3c.loss import nstep_returns
 CONFIG_OPTIONS = (
     "run_dir", "seed", "env_id", "action_repeat", "frame_stack", "action_set", "model", "hidden_size",
     "activation", "norm", "torso", "gamma", "reward_scale", "value_coef", "colors",
+    "road_contrast",
 )  # fmt: skip
 EPISODE_FRAMES = 1000  # CarRacing's time limit, in frames
 

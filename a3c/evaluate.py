@@ -82,6 +82,7 @@ def make_eval_env(cfg, video_dir=None, video_episodes=3, fast=False, continuous=
         video_dir=str(video_dir) if video_dir else None,
         video_episodes=video_episodes,
         policy="continuous" if continuous else cfg.policy,
+        road_contrast=getattr(cfg, "road_contrast", 1.0),
     )()
 
 

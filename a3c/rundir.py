@@ -36,7 +36,7 @@ def resumed_config(run_dir: Path, given: dict) -> tuple[Config, dict]:
     for name, value in given.items():
         if name in ("resume", "run_dir") or getattr(saved, name) == value:
             continue
-        if name in ("init_from", "freeze"):
+        if name in ("init_from", "freeze", "road_contrast"):  # road_contrast: what the network was trained to see
             raise ConfigError(f"{flag(name)} cannot change on --resume: the run started with {getattr(saved, name)!r}")
         if name in NETWORK_OPTIONS:
             raise ConfigError(

@@ -90,6 +90,30 @@ class Grayscale(GrayscaleObservation):
         self.func = gray
 
 
+ROAD_LEVELS = (96, 112)  # [lo, hi): the gray levels of the stock road, its unvisited tiles' stripes and its edges
+
+
+def contrast_table(factor: float, band: tuple[int, int] = ROAD_LEVELS) -> np.ndarray:
+    """The 256-entry uint8 table RoadContrast applies: piecewise linear and nondecreasing, through (0, 0) and
+    (256, 256), its slope `factor` across the band and the same slope below 1 on both sides of it."""
+    lo, hi = band
+    inside = factor * (hi - lo)
+    squeeze = (256 - inside) / (256 - (hi - lo))
+    knots_x, knots_y = [0, lo, hi, 256], [0, lo * squeeze, lo * squeeze + inside, 256]
+    return np.floor(np.interp(np.arange(256) + 0.5, knots_x, knots_y)).clip(0, 255).astype(np.uint8)
+
+
+class RoadContrast(gym.ObservationWrapper):
+    """Spreads the gray levels of the stock road `factor` times wider (config.Config.road_contrast says why)."""
+
+    def __init__(self, env: gym.Env, factor: float):
+        super().__init__(env)
+        self.table = contrast_table(factor)
+
+    def observation(self, obs: np.ndarray) -> np.ndarray:
+        return np.take(self.table, obs)
+
+
 class NoProgressLimit(gym.Wrapper):
     """For training only: truncates an episode once `frames` env frames pass without a tile visited for the first
     time, with info["stalled"] = True. A car that spun and turned round drives back over visited tiles for
@@ -257,12 +281,13 @@ def make_env(
     stall_frames: int = 0,
     spin_frames: int = 0,
     skip_penalty: float = 0.0,
+    road_contrast: float = 1.0,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
     every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's, skip_penalty: SkipPenalty's
-    (0: none)."""
+    (0: none); road_contrast: RoadContrast's factor (1: none)."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -285,6 +310,8 @@ def make_env(
         if action_repeat > 1 and not fast:
             env = RepeatAction(env, action_repeat)
         env = Grayscale(env)
+        if road_contrast != 1:
+            env = RoadContrast(env, road_contrast)
         env = FrameStackObservation(env, frame_stack)
         return env
 
@@ -297,6 +324,7 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("stall_frames", getattr(cfg, "stall_frames", 0))
     kwargs.setdefault("spin_frames", getattr(cfg, "spin_frames", 0))
     kwargs.setdefault("skip_penalty", getattr(cfg, "skip_penalty", 0.0))
+    kwargs.setdefault("road_contrast", getattr(cfg, "road_contrast", 1.0))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

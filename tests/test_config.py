@@ -57,6 +57,10 @@ def test_cli_sets_fields():
         (["--skip-penalty", "-1"], "--skip-penalty"),
         (["--skip-penalty", "nan"], "--skip-penalty"),
         (["--gae-lambda", "1.5"], "--gae-lambda"),
+        (["--road-contrast", "0.5"], "--road-contrast"),
+        (["--road-contrast", "13"], "--road-contrast"),
+        (["--road-contrast", "nan"], "--road-contrast"),
+        (["--road-contrast", "8", "--colors", "random"], "--road-contrast"),
         (["--recurrent", "lstm", "--torso", "separate"], "--recurrent"),
         (["--recurrent", "lstm", "--anchor-coef", "1"], "--anchor-coef"),
         (["--recurrent", "lstm", "--kl-limit", "0.01"], "--kl-limit"),
@@ -138,6 +142,8 @@ def test_resume_keeps_the_saved_config_and_records_what_changed(tmp_path):
         resumed_config(tmp_path, {"frame_stack": 2})
     with pytest.raises(ConfigError, match="--recurrent cannot change on --resume"):
         resumed_config(tmp_path, {"recurrent": "lstm"})
+    with pytest.raises(ConfigError, match="--road-contrast cannot change on --resume"):
+        resumed_config(tmp_path, {"road_contrast": 8.0})
     write_config(cfg, tmp_path, world_size=3, resumed_at=700, changes=changes)
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["config"]["total_frames"] == 5000 and saved["resumes"][0]["frames"] == 700

@@ -80,6 +80,7 @@ def test_evaluation_env_is_stock_carracing_with_no_reward_wrappers():
         assert type(layer).__name__ in {
             "FrameStackObservation",
             "Grayscale",
+            "RoadContrast",
             "RepeatAction",
             "DiscreteActions",
             "EpisodeFrames",
@@ -310,3 +311,41 @@ def test_the_skip_penalty_wraps_outside_the_logged_raw_return_in_training_only()
     assert "SkipPenalty" not in wrappers(make_eval_env(cfg)) and "SkipPenalty" not in wrappers(
         make_eval_env(cfg, fast=True)
     )
+
+
+def test_road_contrast_spreads_the_road_band_by_its_factor_and_squeezes_the_rest_to_fit():
+    assert np.array_equal(envs.contrast_table(1), np.arange(256))
+    table = envs.contrast_table(8).astype(int)
+    # By hand: the band 96..111 (16 levels) takes 8 * 16 = 128 output levels; the other 240 share the other
+    # 128, a slope of 128 / 240 = 0.5333. Each level maps from its middle: 100 -> 96 * 0.5333 + 4.5 * 8 = 87.2.
+    assert table[[0, 95, 96, 100, 102, 105, 111, 112, 191, 255]].tolist() == [
+        0,
+        50,
+        55,
+        87,
+        103,
+        127,
+        175,
+        179,
+        221,
+        255,
+    ]
+    assert (np.diff(table) >= 0).all()  # monotone: no two levels swap order
+
+
+def test_road_contrast_shows_the_tiles_not_yet_touched_to_training_and_evaluation_alike():
+    def road_levels(env, seed=5, steps=20):
+        obs, _ = env.reset(seed=seed)
+        for t in range(steps):
+            obs, *_ = env.step(0 if t % 3 else 1)  # gas, a touch of brake: straight up the first stretch
+        frame = obs[-1]
+        return set(frame[0:60, 48].tolist()), set(frame[78:84, 48].tolist())  # ahead of the car; behind it
+
+    ahead, behind = road_levels(envs.make_env(envs.FAST_ID)())
+    # stock: the untouched tiles ahead are 0, 2 and 5 levels above the touched road grey behind
+    assert len(behind) == 1 and {min(ahead), max(ahead)} == {min(behind), min(behind) + 5}
+    cfg = Config(road_contrast=8)
+    for env in (envs.make_env_from_config(cfg)(), make_eval_env(cfg), make_eval_env(cfg, fast=True)):
+        ahead, behind = road_levels(env)
+        assert "RoadContrast" in wrappers(env)
+        assert len(behind) == 1 and max(ahead) - min(behind) == 127 - 87  # the 5 levels are 40 now

@@ -84,6 +84,11 @@ class Config:
     the loop) costs this many times a tile's reward on the step the car passes it, and is paid back if the car
     goes back for it, so a cut corner is priced (1 + this) times the tiles it skips, at the step of the cut;
     0: the raw reward. The logged returns stay raw, and evaluation always plays the stock episode"""
+    reverse_starts: float = 0.0
+    """in [0, 1): this share of training episodes begins mid-lap with the car facing back along the road behind
+    it, the tiles up to there visited, as after a spin (envs.ReversedStart), so the turn back is trained where
+    --spin-frames ends the episodes that spin; their returns stay out of the logged ones (they are no lap), and
+    their frames count in the budget. Evaluation always plays the stock episode; 0: every episode starts stock's"""
     road_contrast: float = 1.0
     """in [1, 12]: the observation's gray levels 96-111, where the stock road lies, are spread this many times
     wider, the levels outside them squeezed (monotonically) to fit 0-255. Stock draws a tile 0, 2.55 or 5.1
@@ -393,6 +398,7 @@ PREDATED = {
     "spin_frames": 0,
     "skip_penalty": 0.0,
     "road_contrast": 1.0,
+    "reverse_starts": 0.0,
     "gae_lambda": 1.0,
     "recurrent": "none",
 }

@@ -227,7 +227,8 @@ class Rollout:
                     length = int(ep["l"])
                     # Only the last agent step of an episode can hold fewer than action_repeat frames.
                     frames += length - cfg.action_repeat * (self.episode_steps[j] - 1)
-                    episodes.append((float(ep["r"]), length))
+                    if not info.get("reversed_start"):  # a part of a lap: not a return to log
+                        episodes.append((float(ep["r"]), length))
                     terminated[j] = bool(term)
                     ended.append(j)
                 else:

@@ -114,6 +114,46 @@ class RoadContrast(gym.ObservationWrapper):
         return np.take(self.table, obs)
 
 
+class ReversedStart(gym.Wrapper):
+    """For training only: with probability `share`, an episode begins mid-lap, the car facing back along road it
+    is taken to have driven, as after a spin. The tiles up to a track point between an eighth and half of the loop
+    count as visited (drawn as touched road, without their reward), and the car stands on that point with its
+    nose turned 180 degrees from the road's direction. Its only reward lies behind it, so the episode teaches
+    the turn back that a spin calls for and that no episode ended by SpinLimit ever reaches. Every step of such
+    an episode has info["reversed_start"] = True: it is no lap, and the worker keeps its return out of the
+    logged ones. Scoring never uses it: a3c.evaluate plays the stock episode."""
+
+    def __init__(self, env: gym.Env, share: float):
+        super().__init__(env)
+        self.share, self.active = share, False
+
+    def reset(self, **kwargs):
+        from gymnasium.envs.box2d.car_dynamics import Car
+
+        obs, info = self.env.reset(**kwargs)
+        game = self.env.unwrapped
+        self.active = bool(game.np_random.random() < self.share)
+        if self.active:
+            n = len(game.track)
+            point = int(game.np_random.integers(n // 8, n // 2 + 1))
+            for tile in game.road[: point + 1]:
+                tile.road_visited = True
+                tile.color[:] = game.road_color
+            _, beta, x, y = game.track[point]
+            game.car.destroy()
+            game.car = Car(game.world, beta + math.pi, x, y)
+            game.tile_visited_count = sum(tile.road_visited for tile in game.road)
+            game.reward = game.prev_reward = 0.0  # no pay for the tiles the car stood on at the start
+            obs = game.step(None)[0]  # as stock's reset does: one physics frame, the new car drawn
+        info["reversed_start"] = self.active
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["reversed_start"] = self.active
+        return obs, reward, terminated, truncated, info
+
+
 class NoProgressLimit(gym.Wrapper):
     """For training only: truncates an episode once `frames` env frames pass without a tile visited for the first
     time, with info["stalled"] = True. A car that spun and turned round drives back over visited tiles for
@@ -219,8 +259,9 @@ class SpinLimit(gym.Wrapper):
     A spin in a hairpin costs the raw reward little at the time; what it costs is what follows, tiles skipped
     and, once the car rejoins the road facing the other way, hundreds of frames driven back over visited road
     that no frame on screen tells from the right way. Ending the episode there makes the learner pay for the
-    spin itself: no bootstrap, so the rest of the lap's value is lost where the car came in too fast. Scoring
-    never uses it: a3c.evaluate plays the stock episode."""
+    spin itself: no bootstrap, so the rest of the lap's value is lost where the car came in too fast. A car that
+    a ReversedStart left facing back is not counted until it has first faced the road's way. Scoring never uses
+    it: a3c.evaluate plays the stock episode."""
 
     def __init__(self, env: gym.Env, frames: int):
         super().__init__(env)
@@ -230,12 +271,15 @@ class SpinLimit(gym.Wrapper):
         out = super().reset(**kwargs)
         self.game = self.env.unwrapped
         self.points, self.betas = track_arrays(self.game.track)
-        self.backwards = 0
+        self.backwards, self.turned = 0, False
         return out
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if facing_back(self.game.car.hull, self.points, self.betas)[1]:
+        back = facing_back(self.game.car.hull, self.points, self.betas)[1]
+        self.turned = self.turned or not back
+        # A ReversedStart's car starts facing back: its count begins once it has turned to face the road's way.
+        if back and (self.turned or not info.get("reversed_start")):
             self.backwards += info.get("frames", 1)  # FastCarRacing's step is its whole action repeat
         else:
             self.backwards = 0
@@ -282,12 +326,13 @@ def make_env(
     spin_frames: int = 0,
     skip_penalty: float = 0.0,
     road_contrast: float = 1.0,
+    reverse_starts: float = 0.0,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
     every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's, skip_penalty: SkipPenalty's
-    (0: none); road_contrast: RoadContrast's factor (1: none)."""
+    (0: none); road_contrast: RoadContrast's factor (1: none); reverse_starts: ReversedStart's share (0: none)."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -296,6 +341,8 @@ def make_env(
         env = gym.make(env_id, continuous=True, render_mode=render, domain_randomize=domain_randomize, **kwargs)
         if video_dir:
             env = RecordVideo(env, video_dir, episode_trigger=lambda ep: ep < video_episodes, disable_logger=True)
+        if reverse_starts:  # first: every wrapper above resets on the moved car and the visited tiles
+            env = ReversedStart(env, reverse_starts)
         if stall_frames:
             env = NoProgressLimit(env, stall_frames)
         if spin_frames:
@@ -325,6 +372,7 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("spin_frames", getattr(cfg, "spin_frames", 0))
     kwargs.setdefault("skip_penalty", getattr(cfg, "skip_penalty", 0.0))
     kwargs.setdefault("road_contrast", getattr(cfg, "road_contrast", 1.0))
+    kwargs.setdefault("reverse_starts", getattr(cfg, "reverse_starts", 0.0))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

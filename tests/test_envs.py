@@ -349,3 +349,48 @@ def test_road_contrast_shows_the_tiles_not_yet_touched_to_training_and_evaluatio
         ahead, behind = road_levels(env)
         assert "RoadContrast" in wrappers(env)
         assert len(behind) == 1 and max(ahead) - min(behind) == 127 - 87  # the 5 levels are 40 now
+
+
+def test_a_reversed_start_leaves_the_car_mid_lap_facing_back_over_road_it_is_taken_to_have_driven():
+    gas = envs.ACTION_SETS["default"].index((0.0, 1.0, 0.0))
+    env = envs.make_env_from_config(Config(reverse_starts=0.999))()  # the draw below 0.999 on these seeds
+    for seed in (5, 6):
+        _, info = env.reset(seed=seed)
+        game = env.unwrapped
+        points, betas = envs.track_arrays(game.track)
+        nearest, back = envs.facing_back(game.car.hull, points, betas)
+        visited = [t.road_visited for t in game.road]
+        n = len(visited)
+        assert info["reversed_start"] and back and n // 8 <= nearest <= n // 2 + 1
+        assert all(visited[: nearest - 1]) and not any(visited[nearest + 3 :])  # all up to the car, none past it
+        assert envs.heading_error(game.car.hull.angle, betas[nearest]) > np.radians(170)
+        touched = [tuple(game.road[i].color) for i in range(nearest - 1)]
+        assert set(touched) == {tuple(game.road_color)}  # drawn as touched road, the stripes gone
+        env.step(gas)  # the first step pays for the tile under the car's tail, as a stock start does
+        for _ in range(6):  # straight on: the wrong way, over visited tiles, so only the time is charged
+            _, reward, _, _, info = env.step(gas)
+            assert reward == pytest.approx(-0.4) and info["reversed_start"]  # 4 frames at -0.1, no tile
+    shares = []
+    half = envs.make_env_from_config(Config(reverse_starts=0.5))()
+    for seed in range(20):
+        shares.append(half.reset(seed=seed)[1]["reversed_start"])
+    assert 4 <= sum(shares) <= 16  # a share, drawn from the env's own generator
+    assert "ReversedStart" not in wrappers(make_eval_env(Config(reverse_starts=0.5)))
+    assert "ReversedStart" not in wrappers(envs.make_env_from_config(Config())())
+
+
+def test_the_spin_limit_waits_for_a_reversed_start_to_face_the_road_s_way_before_it_counts():
+    left = envs.ACTION_SETS["default"].index((-1.0, 0.0, 0.0))
+    env = envs.make_env_from_config(Config(reverse_starts=0.999, spin_frames=12))()
+    env.reset(seed=5)
+    for _ in range(10):  # standing still, facing back for 40 frames: never ended
+        *_, terminated, truncated, info = env.step(envs.ACTION_SETS["default"].index((0.0, 0.0, 0.8)))
+        assert not (terminated or truncated) and info["reversed_start"]
+    game = env.unwrapped
+    points, betas = envs.track_arrays(game.track)
+    turned, steps = False, 0
+    while not turned:  # gas and full left lock until the nose is within 90 degrees of the road's way
+        env.step(envs.ACTION_SETS["default"].index((0.0, 1.0, 0.0)) if steps % 2 else left)
+        turned, steps = not envs.facing_back(game.car.hull, points, betas)[1], steps + 1
+        assert steps < 100
+    assert env.get_wrapper_attr("turned")

@@ -60,7 +60,7 @@ class ScriptedEnv(gym.Env):
         return self.obs(), 1.0, done and self.ending == "terminated", done and self.ending == "truncated", {}
 
 
-def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0, **options):
+def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0, scripted=ScriptedEnv, **options):
     """A Rollout over ScriptedEnvs with a critic of V = value; `length` and `ending` may be lists, one per env
     (--envs-per-worker), in the order the worker builds its envs."""
     lengths = list(length) if isinstance(length, (list, tuple)) else [length]
@@ -72,9 +72,7 @@ def scripted_rollout(monkeypatch, length, ending, n_steps=5, repeat=2, value=7.0
             j = len(built) % len(lengths)
             built.append(j)
             return RepeatAction(
-                envs.DiscreteActions(
-                    envs.EpisodeFrames(ScriptedEnv(lengths[j], endings[j])), envs.ACTION_SETS["default"]
-                ),
+                envs.DiscreteActions(envs.EpisodeFrames(scripted(lengths[j], endings[j])), envs.ACTION_SETS["default"]),
                 repeat,
             )
 
@@ -119,6 +117,21 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
         assert rollout.obs[0][0, 0, 0] == 0  # the env was reset for the next rollout
     _, value_loss, *_ = rollout.gradient(segments)
     assert value_loss == pytest.approx(np.mean((np.array(returns) - 7.0) ** 2), rel=1e-5)
+
+
+class ReversedScriptedEnv(ScriptedEnv):
+    """ScriptedEnv as envs.ReversedStart reports an episode begun mid-lap."""
+
+    def step(self, action):
+        *out, info = super().step(action)
+        return *out, {**info, "reversed_start": True}
+
+
+def test_an_episode_begun_mid_lap_counts_its_frames_but_logs_no_return(monkeypatch):
+    for scripted, logged in ((ScriptedEnv, [(5.0, 5)]), (ReversedScriptedEnv, [])):
+        rollout = scripted_rollout(monkeypatch, length=5, ending="terminated", scripted=scripted)
+        segments, frames, episodes = rollout.collect()
+        assert frames == 5 and episodes == logged and segments[0].terminated  # trained on all the same
 
 
 def test_envs_of_one_worker_each_end_their_own_part_of_the_rollout(monkeypatch):

@@ -11,10 +11,11 @@ import numpy as np
 
 class ReversedStart(gym.Wrapper):
     """For training only: with probability `share`, an episode begins mid-lap, the car facing back along road it
-    is taken to have driven, as after a spin. The tiles up to a track point between an eighth and half of the loop
-    count as visited (drawn as touched road, without their reward), and the car stands on that point with its
-    nose turned 180 degrees from the road's direction. Its only reward lies behind it, so the episode teaches
-    the turn back that a spin calls for and that no episode ended by SpinLimit ever reaches. Every step of such
+    is taken to have driven, as after a spin. The tiles up to a track point between half and seven eighths of the
+    loop count as visited (drawn as touched road, without their reward), and the car stands on that point with its
+    nose turned 180 degrees from the road's direction. The tiles left lie nearer behind it than ahead round the
+    loop, so the episode teaches the turn back that a spin calls for and that no episode ended by SpinLimit
+    reaches. Every step of such
     an episode has info["reversed_start"] = True: it is no lap, and the worker keeps its return out of the
     logged ones. Scoring never uses it: a3c.evaluate plays the stock episode."""
 
@@ -30,7 +31,9 @@ class ReversedStart(gym.Wrapper):
         self.active = bool(game.np_random.random() < self.share)
         if self.active:
             n = len(game.track)
-            point = int(game.np_random.integers(n // 8, n // 2 + 1))
+            # Past half the loop: driving on the way it faces reaches the tiles left only after more than half
+            # a lap of visited road, so turning back is the shorter way (from an earlier point the two are close).
+            point = int(game.np_random.integers(n // 2, n * 7 // 8 + 1))
             for tile in game.road[: point + 1]:
                 tile.road_visited = True
                 tile.color[:] = game.road_color

@@ -353,7 +353,8 @@ def test_road_contrast_shows_the_tiles_not_yet_touched_to_training_and_evaluatio
 
 def test_a_reversed_start_leaves_the_car_mid_lap_facing_back_over_road_it_is_taken_to_have_driven():
     gas = envs.ACTION_SETS["default"].index((0.0, 1.0, 0.0))
-    env = envs.make_env_from_config(Config(reverse_starts=0.999))()  # the draw below 0.999 on these seeds
+    # the draw below 0.999 on these seeds; the skip penalty sees the visited tiles as driven, not skipped
+    env = envs.make_env_from_config(Config(reverse_starts=0.999, skip_penalty=1))()
     for seed in (5, 6):
         _, info = env.reset(seed=seed)
         game = env.unwrapped
@@ -361,7 +362,7 @@ def test_a_reversed_start_leaves_the_car_mid_lap_facing_back_over_road_it_is_tak
         nearest, back = envs.facing_back(game.car.hull, points, betas)
         visited = [t.road_visited for t in game.road]
         n = len(visited)
-        assert info["reversed_start"] and back and n // 8 <= nearest <= n // 2 + 1
+        assert info["reversed_start"] and back and n // 2 <= nearest <= n * 7 // 8 + 1
         assert all(visited[: nearest - 1]) and not any(visited[nearest + 3 :])  # all up to the car, none past it
         assert envs.heading_error(game.car.hull.angle, betas[nearest]) > np.radians(170)
         touched = [tuple(game.road[i].color) for i in range(nearest - 1)]
@@ -370,6 +371,7 @@ def test_a_reversed_start_leaves_the_car_mid_lap_facing_back_over_road_it_is_tak
         for _ in range(6):  # straight on: the wrong way, over visited tiles, so only the time is charged
             _, reward, _, _, info = env.step(gas)
             assert reward == pytest.approx(-0.4) and info["reversed_start"]  # 4 frames at -0.1, no tile
+            assert info["skipped_tiles"] == 0
     shares = []
     half = envs.make_env_from_config(Config(reverse_starts=0.5))()
     for seed in range(20):

@@ -9,10 +9,13 @@ stretch wrong way), the median steps it takes, and the new tiles it reaches in t
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # this checkout's envs, not the one pip installed
 import envs
 from a3c.checkpoint import load_model
 from a3c.evaluate import actor

@@ -228,7 +228,7 @@ def test_kill_9_of_any_rank_at_any_moment_leaves_a_loadable_checkpoint(tmp_path)
     """Three kills of a random rank at a random moment, with checkpoints written every 0.2 s so that kills
     land mid-write too; after each the job is gone within 15 s and last.pt loads. Then the run resumes to the end."""
     run_dir, rng = tmp_path / "run", random.Random(11)
-    job, step = train(run_dir, "--total-frames", "6000", "--checkpoint-interval", "0.2"), 0
+    job, step = train(run_dir, "--total-frames", "12000", "--checkpoint-interval", "0.2"), 0
     for _ in range(3):
         job.wait_for_frames(step + 300)
         time.sleep(rng.uniform(0, 0.5))
@@ -242,7 +242,7 @@ def test_kill_9_of_any_rank_at_any_moment_leaves_a_loadable_checkpoint(tmp_path)
         step = checkpoint.load(run_dir / "checkpoints" / "last.pt")["frames"]
         job = Job(mpirun_cmd(3, "-m", "a3c.train", "--resume", str(run_dir), "--checkpoint-interval", "0.2"), run_dir)
     assert job.wait() == 0, job.output[-3000:]
-    assert summary(run_dir)["frames"] == 6000
+    assert summary(run_dir)["frames"] == 12000
     assert not list((run_dir / "checkpoints").glob(".*.tmp*"))  # a killed writer's temp file is cleaned up
 
 

@@ -156,7 +156,7 @@ class SpinLimit(gym.Wrapper):
 
     A spin in a hairpin costs the raw reward little at the time; what it costs is what follows, tiles skipped
     and, once the car rejoins the road facing the other way, hundreds of frames driven back over visited road
-    that no frame on screen tells from the right way. Ending the episode there makes the learner pay for the
+    that a frame tells from the right way only by stock's faint stripe on untouched tiles (--road-contrast). Ending the episode there makes the learner pay for the
     spin itself: no bootstrap, so the rest of the lap's value is lost where the car came in too fast. A car that
     a ReversedStart left facing back is not counted until it has first faced the road's way. Scoring never uses
     it: a3c.evaluate plays the stock episode."""

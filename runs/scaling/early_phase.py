@@ -7,6 +7,7 @@ four actions), of the episodes' raw returns that ended in it, and of self-imitat
 (`losses/sil_share`; "-" without it). Every events file in a run's folder is read, so resumed runs are whole.
 """
 
+import itertools
 import sys
 from pathlib import Path
 
@@ -31,7 +32,7 @@ def series(run: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 def binned(steps: np.ndarray, values: np.ndarray) -> list[float | None]:
     means = []
-    for lo, hi in zip(EDGES[:-1], EDGES[1:]):
+    for lo, hi in itertools.pairwise(EDGES):
         inside = values[(steps >= lo) & (steps < hi)]
         means.append(float(inside.mean()) if inside.size else None)
     return means
@@ -40,7 +41,7 @@ def binned(steps: np.ndarray, values: np.ndarray) -> list[float | None]:
 def main(argv: list[str]) -> int:
     runs = [arg.split("=", 1) for arg in argv]
     data = {name: series(Path(path)) for name, path in runs}
-    head = " ".join(f"{lo / 1e6:.1f}-{hi / 1e6:.1f}M".rjust(10) for lo, hi in zip(EDGES[:-1], EDGES[1:]))
+    head = " ".join(f"{lo / 1e6:.1f}-{hi / 1e6:.1f}M".rjust(10) for lo, hi in itertools.pairwise(EDGES))
     width = max(len(name) for name, _ in runs)
     for quantity, fmt in (("entropy", "{:.3f}"), ("return", "{:.0f}"), ("sil share", "{:.2f}")):
         print(f"\n{quantity}\n{'run'.ljust(width)} {head}")

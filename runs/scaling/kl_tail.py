@@ -21,10 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # this checkout's a3c, not the one pip installed
 from a3c import comm
 from a3c.checkpoint import load_model
 from a3c.model import shadow_model

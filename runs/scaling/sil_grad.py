@@ -10,10 +10,12 @@ the unclipped sum. Prints the medians over the rollouts once the memory has some
 
 import dataclasses
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # this checkout's a3c, not the one pip installed
 from a3c.checkpoint import load_model
 from a3c.worker import Rollout
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # this checkout's a3c, not the one pip installed
 from a3c.tools.plot import episode_curve, moving_average
 
 FELL = 300.0

@@ -15,9 +15,8 @@ class ReversedStart(gym.Wrapper):
     loop count as visited (drawn as touched road, without their reward), and the car stands on that point with its
     nose turned 180 degrees from the road's direction. The tiles left lie nearer behind it than ahead round the
     loop, so the episode teaches the turn back that a spin calls for and that no episode ended by SpinLimit
-    reaches. Every step of such
-    an episode has info["reversed_start"] = True: it is no lap, and the worker keeps its return out of the
-    logged ones. Scoring never uses it: a3c.evaluate plays the stock episode."""
+    reaches. Every step of such an episode has info["reversed_start"] = True: it is no lap, and the worker keeps
+    its return out of the logged ones. Scoring never uses it: a3c.evaluate plays the stock episode."""
 
     def __init__(self, env: gym.Env, share: float):
         super().__init__(env)
@@ -156,10 +155,10 @@ class SpinLimit(gym.Wrapper):
 
     A spin in a hairpin costs the raw reward little at the time; what it costs is what follows, tiles skipped
     and, once the car rejoins the road facing the other way, hundreds of frames driven back over visited road
-    that a frame tells from the right way only by stock's faint stripe on untouched tiles (--road-contrast). Ending the episode there makes the learner pay for the
-    spin itself: no bootstrap, so the rest of the lap's value is lost where the car came in too fast. A car that
-    a ReversedStart left facing back is not counted until it has first faced the road's way. Scoring never uses
-    it: a3c.evaluate plays the stock episode."""
+    that a frame tells from the right way only by stock's faint stripe on untouched tiles (--road-contrast).
+    Ending the episode there makes the learner pay for the spin itself: no bootstrap, so the rest of the lap's
+    value is lost where the car came in too fast. A car that a ReversedStart left facing back is not counted
+    until it has first faced the road's way. Scoring never uses it: a3c.evaluate plays the stock episode."""
 
     def __init__(self, env: gym.Env, frames: int):
         super().__init__(env)

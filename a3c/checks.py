@@ -66,7 +66,7 @@ def validate(cfg: Config) -> None:
     for name in (
         "entropy_coef", "value_coef", "poll_interval", "collapse_drop", "update_clip", "entropy_target",
         "delay_compensation", "anchor_coef", "anchor_slack", "value_huber", "advantage_clip", "kl_limit",
-        "kl_target", "skip_penalty",
+        "kl_target", "skip_penalty", "offroad_penalty",
     ):  # fmt: skip
         if not 0 <= getattr(cfg, name) < float("inf"):
             raise ConfigError(f"{flag(name)} must be a finite number >= 0, got {getattr(cfg, name)}")

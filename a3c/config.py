@@ -84,6 +84,11 @@ class Config:
     the loop) costs this many times a tile's reward on the step the car passes it, and is paid back if the car
     goes back for it, so a cut corner is priced (1 + this) times the tiles it skips, at the step of the cut;
     0: the raw reward. The logged returns stay raw, and evaluation always plays the stock episode"""
+    offroad_penalty: float = 0.0
+    """training rewards only: each env frame the car ends with none of its four wheels on the road costs this
+    much reward (stock pays 1000/N a tile and charges 0.1 a frame), so running wide onto the grass, where a
+    spin starts, is priced as it happens; 0: the raw reward. The logged returns stay raw, and evaluation always
+    plays the stock episode"""
     reverse_starts: float = 0.0
     """in [0, 1): this share of training episodes begins mid-lap with the car facing back along the road behind
     it, the tiles up to there visited, as after a spin (envs.ReversedStart), so the turn back is trained where
@@ -397,6 +402,7 @@ PREDATED = {
     "stall_frames": 0,
     "spin_frames": 0,
     "skip_penalty": 0.0,
+    "offroad_penalty": 0.0,
     "road_contrast": 1.0,
     "reverse_starts": 0.0,
     "gae_lambda": 1.0,

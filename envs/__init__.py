@@ -19,6 +19,7 @@ from gymnasium.wrappers import FrameStackObservation, GrayscaleObservation, Reco
 
 from envs.training import (  # noqa: F401 (envs.facing_back and the rest are read from here too)
     NoProgressLimit,
+    OffRoadPenalty,
     ReversedStart,
     SkipPenalty,
     SpinLimit,
@@ -162,12 +163,14 @@ def make_env(
     skip_penalty: float = 0.0,
     road_contrast: float = 1.0,
     reverse_starts: float = 0.0,
+    offroad_penalty: float = 0.0,
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
     every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's, skip_penalty: SkipPenalty's
-    (0: none); road_contrast: RoadContrast's factor (1: none); reverse_starts: ReversedStart's share (0: none)."""
+    (0: none); road_contrast: RoadContrast's factor (1: none); reverse_starts: ReversedStart's share (0: none);
+    offroad_penalty: OffRoadPenalty's reward a frame (0: none)."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -185,6 +188,8 @@ def make_env(
         env = EpisodeFrames(env)
         if skip_penalty:  # outside EpisodeFrames, which logs the raw reward
             env = SkipPenalty(env, skip_penalty)
+        if offroad_penalty:  # outside EpisodeFrames too
+            env = OffRoadPenalty(env, offroad_penalty)
         if policy == "beta":
             env = UnitBoxActions(env)
         elif policy != "continuous":
@@ -208,6 +213,7 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("skip_penalty", getattr(cfg, "skip_penalty", 0.0))
     kwargs.setdefault("road_contrast", getattr(cfg, "road_contrast", 1.0))
     kwargs.setdefault("reverse_starts", getattr(cfg, "reverse_starts", 0.0))
+    kwargs.setdefault("offroad_penalty", getattr(cfg, "offroad_penalty", 0.0))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

@@ -128,6 +128,27 @@ class SkipPenalty(gym.Wrapper):
         return skipped, repaid
 
 
+class OffRoadPenalty(gym.Wrapper):
+    """For training only: each env frame that ends with none of the car's four wheels on a road tile costs
+    `penalty` reward. A spin starts where the car leaves the road: grass grips less than tarmac, so a car that
+    runs wide at speed slides round, and --spin-frames then ends the episode only once it faces back. Charging
+    the frames on the grass prices the running wide itself, on the step it happens, whether or not a spin
+    follows. A cut corner is charged too, for the frames it spends off the road. FastCarRacing's step is its
+    whole action repeat, so there the frames are charged by where the car is at the step's end. The reward
+    EpisodeFrames logs underneath stays raw, and scoring never uses it: a3c.evaluate plays the stock episode."""
+
+    def __init__(self, env: gym.Env, penalty: float):
+        super().__init__(env)
+        self.penalty = penalty
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        off = not any(wheel.tiles for wheel in self.env.unwrapped.car.wheels)
+        info["off_road"] = off
+        charge = self.penalty * info.get("frames", 1) if off else 0.0
+        return obs, float(reward) - charge, terminated, truncated, info
+
+
 def heading_error(car_angle: float, track_beta: float) -> float:
     """|angle| in [0, pi] between the car's nose and the track's direction at a track point.
 

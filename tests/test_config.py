@@ -56,6 +56,7 @@ def test_cli_sets_fields():
         (["--spin-frames", "-1"], "--spin-frames"),
         (["--skip-penalty", "-1"], "--skip-penalty"),
         (["--skip-penalty", "nan"], "--skip-penalty"),
+        (["--offroad-penalty", "-0.5"], "--offroad-penalty"),
         (["--gae-lambda", "1.5"], "--gae-lambda"),
         (["--reverse-starts", "1"], "--reverse-starts"),
         (["--reverse-starts", "-0.1"], "--reverse-starts"),

@@ -282,6 +282,61 @@ def frames_return(env) -> float:
     return env.episode_return
 
 
+class _Wheels(gym.Env):
+    """A car whose four wheels touch the road tiles each step is told to give; a step pays 1 and is 4 frames."""
+
+    observation_space = gym.spaces.Discrete(1)
+    action_space = gym.spaces.Discrete(1)
+
+    def __init__(self):
+        self.car = type("Car", (), {"wheels": [type("Wheel", (), {"tiles": set()})() for _ in range(4)]})()
+
+    def reset(self, seed=None, options=None):
+        return 0, {}
+
+    def step(self, tiles_per_wheel):
+        for wheel, tiles in zip(self.car.wheels, tiles_per_wheel):
+            wheel.tiles = set(tiles)
+        return 0, 1.0, False, False, {"frames": 4}
+
+
+def test_a_step_that_ends_with_every_wheel_off_the_road_costs_the_penalty_for_each_of_its_frames():
+    env = envs.OffRoadPenalty(_Wheels(), penalty=0.5)
+    env.reset()
+    # (the road tiles under each wheel at the step's end, the shaped reward: 1 less 0.5 x 4 frames off the road)
+    steps = [
+        ([{0}, {0}, {1}, {1}], 1.0, False),
+        ([set(), set(), set(), {1}], 1.0, False),  # one wheel still on the road: not off it
+        ([set(), set(), set(), set()], 1.0 - 2.0, True),
+        ([set(), {2}, set(), set()], 1.0, False),
+    ]
+    for tiles, shaped, off in steps:
+        _, reward, _, _, info = env.step(tiles)
+        assert reward == shaped and info["off_road"] is off, (tiles, reward, info)
+
+
+def test_the_offroad_penalty_wraps_outside_the_logged_raw_return_in_training_only():
+    cfg = Config(offroad_penalty=0.5)
+    env = envs.make_env_from_config(cfg)()
+    names = wrappers(env)
+    assert names.index("OffRoadPenalty") < names.index("EpisodeFrames")  # outer first: EpisodeFrames sees raw
+    env.reset(seed=4)
+    brake = envs.ACTION_SETS["default"].index((0.0, 0.0, 0.8))
+    _, reward, _, _, info = env.step(brake)  # at the start, on the road
+    assert not info["off_road"]
+    for wheel in env.unwrapped.car.wheels:  # as on the grass: stock's contact listener adds a tile only as the
+        wheel.tiles.clear()  # wheel first touches it, and the braked car stays where it stands
+    before = frames_return(env)
+    _, reward, _, _, info = env.step(brake)
+    raw = frames_return(env) - before
+    assert info["off_road"] and raw == pytest.approx(-0.1 * 4)  # stock's time charge: no tile is new
+    assert reward == pytest.approx(raw - 0.5 * 4)
+    assert "OffRoadPenalty" not in wrappers(envs.make_env_from_config(Config())())
+    assert "OffRoadPenalty" not in wrappers(make_eval_env(cfg)) and "OffRoadPenalty" not in wrappers(
+        make_eval_env(cfg, fast=True)
+    )
+
+
 def test_the_skip_penalty_wraps_outside_the_logged_raw_return_in_training_only():
     cfg = Config(skip_penalty=1.0)
     env = envs.make_env_from_config(cfg)()

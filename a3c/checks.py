@@ -23,6 +23,7 @@ A3C_ONLY = (
     "anchor_slack", "kl_limit", "kl_target", "kl_target_start", "critic_warmup", "value_coef", "advantage_clip",
     "value_huber", "advantage_norm", "policy", "torso", "critic_torso_scale", "sil_coef", "sil_batch",
     "sil_capacity", "sil_value_coef", "sil_priority", "gradient_at", "recurrent", "reverse_starts",
+    "after_spin",
 )  # fmt: skip
 DDQN_ONLY = (
     "replay_capacity", "learning_starts", "batch_size", "train_every", "target_interval", "td_steps",
@@ -74,6 +75,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"--stall-frames must be at least 0 (0: off), got {cfg.stall_frames}")
     if cfg.spin_frames < 0:
         raise ConfigError(f"--spin-frames must be at least 0 (0: off), got {cfg.spin_frames}")
+    if cfg.after_spin != "end" and not cfg.spin_frames:
+        raise ConfigError(f"--after-spin {cfg.after_spin} needs --spin-frames N: without it nothing counts a spin")
     if not 0 <= cfg.reverse_starts < 1:
         raise ConfigError(f"--reverse-starts must be in [0, 1) (0: off), got {cfg.reverse_starts}")
     if not 1 <= cfg.road_contrast <= MAX_ROAD_CONTRAST:

@@ -79,6 +79,11 @@ class Config:
     """training episodes end (terminated: no bootstrap, so the rest of the lap's value is lost where the car spun)
     once the car has faced more than 90 degrees away from the road's direction for this many env frames in a row,
     as after a spin in a hairpin taken too fast; 0: never. Evaluation always plays the stock episode"""
+    after_spin: Literal["end", "drive-on"] = "end"
+    """what a spin that --spin-frames counts does to a training episode. end: it ends there. drive-on: the
+    return is cut there as at an end (no bootstrap), and the car drives on from where it stands with the LSTM's
+    state kept, so the turn back after a real spin is trained; --spin-frames counts again once the car has faced
+    the road's way, and the logged return is the whole game's. Needs --spin-frames; A3C only"""
     skip_penalty: float = 0.0
     """training rewards only: each tile the car passes without touching (behind the furthest tile reached round
     the loop) costs this many times a tile's reward on the step the car passes it, and is paid back if the car
@@ -401,6 +406,7 @@ PREDATED = {
     "sil_priority": 0.6,
     "stall_frames": 0,
     "spin_frames": 0,
+    "after_spin": "end",
     "skip_penalty": 0.0,
     "offroad_penalty": 0.0,
     "road_contrast": 1.0,

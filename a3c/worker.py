@@ -195,7 +195,7 @@ class Rollout:
         rewards = np.empty((count, cfg.n_steps), dtype=np.float32)
         behaviour = np.empty((count, cfg.n_steps), dtype=np.float32) if cfg.gradient_at == "latest" else None
         steps, terminated = [0] * count, [False] * count
-        frames, episodes = 0, []
+        frames, episodes, cuts = 0, [], set()
         running = list(range(count))
         state = self.state
         kept = None if state is None else torch.empty(2, count, cfg.n_steps, state[0].shape[1])
@@ -233,6 +233,10 @@ class Rollout:
                     ended.append(j)
                 else:
                     frames += cfg.action_repeat
+                    if info.get("cut"):  # --after-spin drive-on: the return ends here, the episode drives on
+                        terminated[j] = True
+                        ended.append(j)
+                        cuts.add(j)
             running = [j for j in running if j not in ended]
             if not running:
                 break
@@ -241,7 +245,9 @@ class Rollout:
             # The observation after the last action: the bootstrap state, and for a truncated episode the real
             # final state, not the reset one.
             obs[j, steps[j]] = self.obs[j]
-            if j not in running:
+            # A cut is no reset: the env and the LSTM's state go on. (Self-imitation takes a segment that ended as
+            # an episode's end, so it starts the next one's frame stack afresh: three steps' stacks differ.)
+            if j not in running and j not in cuts:
                 self.obs[j], _ = self.envs[j].reset()
                 self.episode_steps[j] = 0
                 if state is not None:  # a new episode remembers nothing of the last

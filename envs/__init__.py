@@ -164,13 +164,14 @@ def make_env(
     road_contrast: float = 1.0,
     reverse_starts: float = 0.0,
     offroad_penalty: float = 0.0,
+    after_spin: str = "end",
 ) -> Callable[[], gym.Env]:
     """A thunk that builds the wrapped env, so each rank builds its own after MPI has started. policy "beta"
     takes continuous actions in [0, 1]^3 instead of action_set's discrete ones, and "continuous" CarRacing's
     own (steer, gas, brake), as a3c.expert drives. domain_randomize: CarRacing's random colours, drawn anew at
     every reset. stall_frames: NoProgressLimit's frames, spin_frames: SpinLimit's, skip_penalty: SkipPenalty's
     (0: none); road_contrast: RoadContrast's factor (1: none); reverse_starts: ReversedStart's share (0: none);
-    offroad_penalty: OffRoadPenalty's reward a frame (0: none)."""
+    offroad_penalty: OffRoadPenalty's reward a frame (0: none); after_spin "drive-on": SpinLimit cuts, not ends."""
 
     def thunk() -> gym.Env:
         render = "rgb_array" if video_dir else render_mode
@@ -184,7 +185,7 @@ def make_env(
         if stall_frames:
             env = NoProgressLimit(env, stall_frames)
         if spin_frames:
-            env = SpinLimit(env, spin_frames)
+            env = SpinLimit(env, spin_frames, drive_on=after_spin == "drive-on")
         env = EpisodeFrames(env)
         if skip_penalty:  # outside EpisodeFrames, which logs the raw reward
             env = SkipPenalty(env, skip_penalty)
@@ -214,6 +215,7 @@ def make_env_from_config(cfg, **kwargs) -> Callable[[], gym.Env]:
     kwargs.setdefault("road_contrast", getattr(cfg, "road_contrast", 1.0))
     kwargs.setdefault("reverse_starts", getattr(cfg, "reverse_starts", 0.0))
     kwargs.setdefault("offroad_penalty", getattr(cfg, "offroad_penalty", 0.0))
+    kwargs.setdefault("after_spin", getattr(cfg, "after_spin", "end"))
     return make_env(cfg.env_id, cfg.action_set, cfg.action_repeat, cfg.frame_stack, **kwargs)
 
 

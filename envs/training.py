@@ -179,28 +179,39 @@ class SpinLimit(gym.Wrapper):
     that a frame tells from the right way only by stock's faint stripe on untouched tiles (--road-contrast).
     Ending the episode there makes the learner pay for the spin itself: no bootstrap, so the rest of the lap's
     value is lost where the car came in too fast. A car that a ReversedStart left facing back is not counted
-    until it has first faced the road's way. Scoring never uses it: a3c.evaluate plays the stock episode."""
+    until it has first faced the road's way. Scoring never uses it: a3c.evaluate plays the stock episode.
 
-    def __init__(self, env: gym.Env, frames: int):
+    drive_on (--after-spin drive-on): the step is not terminated but marked info["cut"] = True, which the
+    worker takes as the end of the return (no bootstrap, as at a termination) while the car drives on from
+    where it stands, its memory kept. An ended episode never trains what comes after a spin, so the policy has
+    never been taught the turn back that a test episode needs there; this trains it after real spins. After a
+    cut the count waits, as after a ReversedStart, until the car has faced the road's way again."""
+
+    def __init__(self, env: gym.Env, frames: int, drive_on: bool = False):
         super().__init__(env)
-        self.limit = frames
+        self.limit, self.drive_on = frames, drive_on
 
     def reset(self, **kwargs):
         out = super().reset(**kwargs)
         self.game = self.env.unwrapped
         self.points, self.betas = track_arrays(self.game.track)
-        self.backwards, self.turned = 0, False
+        self.backwards, self.waiting = 0, None  # None: the first step's info says whether the start is reversed
         return out
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         back = facing_back(self.game.car.hull, self.points, self.betas)[1]
-        self.turned = self.turned or not back
-        # A ReversedStart's car starts facing back: its count begins once it has turned to face the road's way.
-        if back and (self.turned or not info.get("reversed_start")):
+        if self.waiting is None:
+            self.waiting = bool(info.get("reversed_start"))
+        self.waiting = self.waiting and back  # it waits until the car has faced the road's way
+        if back and not self.waiting:
             self.backwards += info.get("frames", 1)  # FastCarRacing's step is its whole action repeat
         else:
             self.backwards = 0
         if self.backwards >= self.limit and not (terminated or truncated):
-            terminated, info["spun"] = True, True
+            info["spun"] = True
+            if self.drive_on:
+                info["cut"], self.backwards, self.waiting = True, 0, True
+            else:
+                terminated = True
         return obs, reward, terminated, truncated, info

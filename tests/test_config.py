@@ -61,6 +61,8 @@ def test_cli_sets_fields():
         (["--reverse-starts", "1"], "--reverse-starts"),
         (["--reverse-starts", "-0.1"], "--reverse-starts"),
         (["--reverse-starts", "0.2", "--algo", "ddqn"], "--reverse-starts"),
+        (["--after-spin", "drive-on"], "--after-spin drive-on needs --spin-frames"),
+        (["--after-spin", "drive-on", "--spin-frames", "12", "--algo", "ddqn"], "--after-spin"),
         (["--road-contrast", "0.5"], "--road-contrast"),
         (["--road-contrast", "13"], "--road-contrast"),
         (["--road-contrast", "nan"], "--road-contrast"),

@@ -187,6 +187,29 @@ def test_a_car_that_faces_backwards_for_spin_frames_ends_its_episode_in_training
     )
 
 
+def test_after_spin_drive_on_cuts_the_return_at_a_spin_and_counts_again_once_the_car_has_faced_the_road():
+    env = envs.make_env_from_config(Config(spin_frames=12, after_spin="drive-on"))()
+    env.reset(seed=4)
+    game = env.unwrapped
+    points = np.array([(x, y) for _, _, x, y in game.track])
+    directions = np.array([(-np.sin(beta), np.cos(beta)) for _, beta, _, _ in game.track])  # the way the loop runs
+    gas, left = envs.ACTION_SETS["default"].index((0.0, 1.0, 0.0)), envs.ACTION_SETS["default"].index((-1.0, 0.0, 0.0))
+    backwards, waiting, cuts = 0, False, []
+    for step in range(1, 161):  # up to speed, then circling on full left lock with a touch of gas every other step
+        _, _, terminated, truncated, info = env.step(gas if step <= 12 or step % 2 else left)
+        hull = game.car.hull
+        nearest = np.argmin(np.hypot(*(points - np.array(hull.position)).T))
+        back = np.array([-np.sin(hull.angle), np.cos(hull.angle)]) @ directions[nearest] < 0
+        waiting = waiting and back  # after a cut: until the nose has been within 90 degrees of the road's way
+        backwards = backwards + 1 if back and not waiting else 0
+        assert not (terminated or truncated), step  # the episode drives on
+        assert info.get("cut", False) == (backwards == 3) == info.get("spun", False), (step, backwards, waiting)
+        if backwards == 3:
+            cuts.append(step)
+            backwards, waiting = 0, True
+    assert len(cuts) >= 2, cuts  # it spun, faced the road's way again, and spun again
+
+
 def test_a_car_that_finds_no_new_tile_for_stall_frames_is_truncated_in_training_only():
     cfg = Config(stall_frames=100)  # at the default repeat 4: 25 agent steps
     env = envs.make_env_from_config(cfg)()
@@ -450,4 +473,4 @@ def test_the_spin_limit_waits_for_a_reversed_start_to_face_the_road_s_way_before
         env.step(envs.ACTION_SETS["default"].index((0.0, 1.0, 0.0)) if steps % 2 else left)
         turned, steps = not envs.facing_back(game.car.hull, points, betas)[1], steps + 1
         assert steps < 100
-    assert env.get_wrapper_attr("turned")
+    assert not env.get_wrapper_attr("waiting")

@@ -229,3 +229,30 @@ def test_at_the_latest_weights_the_rollout_keeps_each_actions_log_probability_an
     assert stats.importance == pytest.approx(1.0, abs=1e-6)
     assert plain.gradient(segments)[:3] == pytest.approx(stats[:3], rel=1e-5)
     np.testing.assert_allclose(rollout.grad_msg.payload, plain.grad_msg.payload, rtol=1e-4, atol=1e-7)
+
+
+class CutEnv(ScriptedEnv):
+    """ScriptedEnv whose frame `cut` is marked as --after-spin drive-on's SpinLimit marks a spin."""
+
+    cut = 4
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated, {"cut": True} if self.t == self.cut else info
+
+
+def test_a_cut_ends_the_segment_s_return_without_a_reset_or_a_logged_episode(monkeypatch):
+    # repeat 2, 3 steps a rollout: frame 4 ends the second agent step with a cut
+    rollout = scripted_rollout(monkeypatch, length=100, ending="running", n_steps=3, scripted=CutEnv, recurrent="lstm")
+    (first,), frames, episodes = rollout.collect()
+    assert len(first.actions) == 2 and first.terminated and first.ended  # no bootstrap after the cut
+    assert frames == 4 and episodes == []  # the game goes on: no episode ended
+    assert first.obs[-1, 0, 0, 0] == 4
+    (second,), frames, episodes = rollout.collect()
+    assert second.obs[0, 0, 0, 0] == 4 and second.obs[1, 0, 0, 0] == 6  # driven on from frame 4, not reset
+    assert second.states[0][0].any() and second.states[1][0].any()  # the memory of the steps before is kept
+    assert not second.terminated and not second.ended and frames == 6
+    # gamma 0.5, reward scale 0.5: two steps of 2 frames pay 1 each. Bootstrap 0 after the cut, by hand:
+    # returns 1 + 0.5 * 1 = 1.5 and 1 against V = 7 (with V = 7 after it, they would be 4.5 and 3.25 or more)
+    _, value_loss, *_ = rollout.gradient([first])
+    assert value_loss == pytest.approx(((1.5 - 7.0) ** 2 + (1.0 - 7.0) ** 2) / 2, rel=1e-5)

@@ -156,6 +156,13 @@ def wrappers(env) -> list[str]:
     return names
 
 
+def assert_training_only(cfg, name):
+    """A shaping wrapper must be in cfg's training env, not in the default's, and in neither evaluation env."""
+    assert name in wrappers(envs.make_env_from_config(cfg)())
+    assert name not in wrappers(envs.make_env_from_config(Config())())
+    assert name not in wrappers(make_eval_env(cfg)) and name not in wrappers(make_eval_env(cfg, fast=True))
+
+
 def test_a_car_that_faces_backwards_for_spin_frames_ends_its_episode_in_training_only():
     cfg = Config(spin_frames=12)  # at the default repeat 4: 3 agent steps
     env = envs.make_env_from_config(cfg)()
@@ -180,11 +187,7 @@ def test_a_car_that_faces_backwards_for_spin_frames_ends_its_episode_in_training
     for _ in range(22):  # straight down the first straight: never backwards
         *_, terminated, _, info = env.step(gas)
         assert not terminated and "spun" not in info
-    assert "SpinLimit" in wrappers(env)
-    assert "SpinLimit" not in wrappers(envs.make_env_from_config(Config())())
-    assert "SpinLimit" not in wrappers(make_eval_env(cfg)) and "SpinLimit" not in wrappers(
-        make_eval_env(cfg, fast=True)
-    )
+    assert_training_only(cfg, "SpinLimit")
 
 
 def test_after_spin_drive_on_cuts_the_return_at_a_spin_and_counts_again_once_the_car_has_faced_the_road():
@@ -231,10 +234,7 @@ def test_a_car_that_finds_no_new_tile_for_stall_frames_is_truncated_in_training_
         assert not truncated and "stalled" not in info
     assert env.unwrapped.tile_visited_count >= 20
     assert "NoProgressLimit" in wrappers(env)
-    assert "NoProgressLimit" not in wrappers(envs.make_env_from_config(Config())())
-    assert "NoProgressLimit" not in wrappers(make_eval_env(cfg)) and "NoProgressLimit" not in wrappers(
-        make_eval_env(cfg, fast=True)
-    )
+    assert_training_only(cfg, "NoProgressLimit")
 
 
 class _Tiles(gym.Env):
@@ -354,10 +354,7 @@ def test_the_offroad_penalty_wraps_outside_the_logged_raw_return_in_training_onl
     raw = frames_return(env) - before
     assert info["off_road"] and raw == pytest.approx(-0.1 * 4)  # stock's time charge: no tile is new
     assert reward == pytest.approx(raw - 0.5 * 4)
-    assert "OffRoadPenalty" not in wrappers(envs.make_env_from_config(Config())())
-    assert "OffRoadPenalty" not in wrappers(make_eval_env(cfg)) and "OffRoadPenalty" not in wrappers(
-        make_eval_env(cfg, fast=True)
-    )
+    assert_training_only(cfg, "OffRoadPenalty")
 
 
 def test_the_skip_penalty_wraps_outside_the_logged_raw_return_in_training_only():
@@ -385,10 +382,7 @@ def test_the_skip_penalty_wraps_outside_the_logged_raw_return_in_training_only()
     behind = set(range(1, 10)) - now
     assert len(behind) >= 6 and info["skipped_tiles"] == len(behind)
     assert reward == pytest.approx(raw - len(behind) * tile)
-    assert "SkipPenalty" not in wrappers(envs.make_env_from_config(Config())())
-    assert "SkipPenalty" not in wrappers(make_eval_env(cfg)) and "SkipPenalty" not in wrappers(
-        make_eval_env(cfg, fast=True)
-    )
+    assert_training_only(cfg, "SkipPenalty")
 
 
 def test_road_contrast_spreads_the_road_band_by_its_factor_and_squeezes_the_rest_to_fit():

@@ -90,10 +90,12 @@ class EpisodeMemory:
         return slot
 
     def add(self, obs, actions, rewards, ended: bool, bootstrap: float, gamma: float, start_priority: float,
-            states=None):  # fmt: skip
+            states=None, cut: bool = False):  # fmt: skip
         """A segment: observations (one more than its actions), actions, scaled rewards; ended: its last
         observation is its episode's last, and bootstrap is that episode's return after it; states: with an
-        LSTM, the (h, c) each action was taken in, a row per action."""
+        LSTM, the (h, c) each action was taken in, a row per action; cut: the return ended there but the
+        episode drives on (--after-spin drive-on), so the next segment begins at this one's last observation,
+        in the same frame stack."""
         memory = self.memory
         for t in range(len(actions)):
             slot = self._observe(obs[t], first=self.episode_start and t == 0)
@@ -104,13 +106,14 @@ class EpisodeMemory:
         self.episode_start = False
         if not ended:
             return
-        self._observe(obs[len(actions)], first=False)  # the episode's last observation: no action
+        if not cut:  # after a cut, the next segment stores this observation with the action taken from it
+            self._observe(obs[len(actions)], first=False)  # the episode's last observation: no action
         slots = np.array(self.pending, dtype=np.int64)
         if len(slots):
             where = slots % memory.capacity
             self.returns[where] = nstep_returns(memory.rewards[where], bootstrap, gamma)
             self.priority[where] = start_priority
-        self.pending, self.episode_start = [], True
+        self.pending, self.episode_start = [], not cut
 
 
 class SelfImitation:
@@ -129,8 +132,8 @@ class SelfImitation:
     def nbytes(self) -> int:
         return sum(m.nbytes for m in self.memories)
 
-    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float, states=None) -> None:
-        self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority, states)
+    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float, states=None, cut=False) -> None:
+        self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority, states, cut)
 
     def step(self, model, segments, bootstraps):
         """Store a rollout's segments (bootstraps: the critic's value of each one's last observation), then
@@ -138,7 +141,9 @@ class SelfImitation:
         imitated), or (None, 0.0) while nothing is sampleable."""
         for j, (segment, value) in enumerate(zip(segments, bootstraps)):
             bootstrap = 0.0 if segment.terminated else float(value)
-            self.add(j, segment.obs, segment.actions, segment.rewards, segment.ended, bootstrap, segment.states)
+            self.add(
+                j, segment.obs, segment.actions, segment.rewards, segment.ended, bootstrap, segment.states, segment.cut
+            )
         drawn = self.sample(self.cfg.sil_batch)
         if drawn is None:
             return None, 0.0

@@ -76,7 +76,7 @@ class DormantUnits:
 class Segment(NamedTuple):
     """One env's part of a rollout: its observations (one more than its actions: the bootstrap state last),
     actions, scaled rewards, whether its episode terminated (no bootstrap) at the end, and whether it ended
-    there at all (terminated or truncated)."""
+    there at all (terminated or truncated, or cut)."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -86,6 +86,9 @@ class Segment(NamedTuple):
     log_probs: np.ndarray | None = None  # --gradient-at latest: each action's log-probability when it was taken
     # --recurrent: the LSTM's (h, c) each action was taken in, a row per action (the gradient reads from the first)
     states: tuple[torch.Tensor, torch.Tensor] | None = None
+    # --after-spin drive-on: the return ended at a spin (terminated and ended are set) and the env drove on, so
+    # the next segment's first observation is this one's last, in the same frame stack
+    cut: bool = False
 
 
 class Stats(NamedTuple):
@@ -245,8 +248,7 @@ class Rollout:
             # The observation after the last action: the bootstrap state, and for a truncated episode the real
             # final state, not the reset one.
             obs[j, steps[j]] = self.obs[j]
-            # A cut is no reset: the env and the LSTM's state go on. (Self-imitation takes a segment that ended as
-            # an episode's end, so it starts the next one's frame stack afresh: three steps' stacks differ.)
+            # A cut is no reset: the env and the LSTM's state go on.
             if j not in running and j not in cuts:
                 self.obs[j], _ = self.envs[j].reset()
                 self.episode_steps[j] = 0
@@ -257,7 +259,9 @@ class Rollout:
             acted = None if behaviour is None else behaviour[j, :n]
             acted_in = None if kept is None else (kept[0, j, :n], kept[1, j, :n])
             segments.append(
-                Segment(obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted, acted_in)
+                Segment(
+                    obs[j, : n + 1], actions[j, :n], scaled, terminated[j], j not in running, acted, acted_in, j in cuts
+                )
             )
         return segments, frames, episodes
 

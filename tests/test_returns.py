@@ -103,7 +103,8 @@ def test_rollout_bootstrap(monkeypatch, ending, terminated, returns):
     # 5 frames with action repeat 2: agent steps of 2, 2 and 1 frames, then the episode ends.
     rollout = scripted_rollout(monkeypatch, length=5 if ending != "running" else 100, ending=ending)
     segments, frames, episodes = rollout.collect()
-    ((obs, actions, rewards, term, ended, acted, state),) = segments
+    ((obs, actions, rewards, term, ended, acted, state, cut),) = segments
+    assert not cut  # only --after-spin drive-on cuts a return without an episode's end
     assert acted is None  # only --gradient-at latest keeps the acting log-probabilities
     assert state is None  # only --recurrent keeps the LSTM's state
     steps = 3 if ending != "running" else 5
@@ -245,13 +246,13 @@ def test_a_cut_ends_the_segment_s_return_without_a_reset_or_a_logged_episode(mon
     # repeat 2, 3 steps a rollout: frame 4 ends the second agent step with a cut
     rollout = scripted_rollout(monkeypatch, length=100, ending="running", n_steps=3, scripted=CutEnv, recurrent="lstm")
     (first,), frames, episodes = rollout.collect()
-    assert len(first.actions) == 2 and first.terminated and first.ended  # no bootstrap after the cut
+    assert len(first.actions) == 2 and first.terminated and first.ended and first.cut  # no bootstrap after it
     assert frames == 4 and episodes == []  # the game goes on: no episode ended
     assert first.obs[-1, 0, 0, 0] == 4
     (second,), frames, episodes = rollout.collect()
     assert second.obs[0, 0, 0, 0] == 4 and second.obs[1, 0, 0, 0] == 6  # driven on from frame 4, not reset
     assert second.states[0][0].any() and second.states[1][0].any()  # the memory of the steps before is kept
-    assert not second.terminated and not second.ended and frames == 6
+    assert not second.terminated and not second.ended and not second.cut and frames == 6
     # gamma 0.5, reward scale 0.5: two steps of 2 frames pay 1 each. Bootstrap 0 after the cut, by hand:
     # returns 1 + 0.5 * 1 = 1.5 and 1 against V = 7 (with V = 7 after it, they would be 4.5 and 3.25 or more)
     _, value_loss, *_ = rollout.gradient([first])

@@ -91,6 +91,39 @@ def test_stacks_match_gymnasiums_across_segments_episodes_and_the_ring():
             assert memory.priority[logical % 31] == 0
 
 
+def test_a_cut_closes_the_return_and_the_next_segment_goes_on_in_the_same_frame_stack():
+    # --after-spin drive-on: one episode of 9 steps whose return is cut after its second step; the car drives
+    # on, so the steps after the cut see the frames before it, as gymnasium's stack over the whole episode does
+    cfg = Config(sil_coef=1.0, sil_capacity=1004, gamma=0.5)
+    sil = SelfImitation(cfg, (2, 2), 4, envs=1, seed=0)
+    sil.memories = [memory := EpisodeMemory(capacity=50, frame_shape=(2, 2), stack=4, seed=0)]
+    env = FrameStackObservation(Counter([9]), 4)
+    obs, _ = env.reset()
+    seen = []
+    for length, ended, cut in ((2, True, True), (3, False, False), (3, False, False), (1, True, False)):
+        seg_obs, seg_actions, seg_rewards = [obs], [], []
+        for _ in range(length):
+            seen.append(obs)
+            obs, reward, *_ = env.step(0)
+            seg_obs.append(obs)
+            seg_actions.append(0)
+            seg_rewards.append(reward)
+        memory.add(np.array(seg_obs), np.array(seg_actions), np.array(seg_rewards, np.float32), ended, 0.0, 0.5,
+                   start_priority=1.0, cut=cut)  # fmt: skip
+        if cut:  # the cut's steps have their return, with nothing after the cut
+            assert memory.returns[:2].tolist() == [1 + 0.5 * 2, 2] and memory.priority[:2].tolist() == [1, 1]
+            assert memory.pending == [] and memory.memory.added == 2  # no slot for the last observation yet
+    ring = memory.memory
+    assert ring.added == 10 and ring.acted[:9].all() and not ring.acted[9]  # one slot per step, then the end's
+    assert memory.returns[2:9].tolist() == pytest.approx(
+        [sum(r * 0.5 ** (r - t) for r in range(t, 10)) for t in range(3, 10)]
+    )
+    for slot in range(9):
+        stacked, *_ = sil.batch(np.array([0]), np.array([slot]))
+        np.testing.assert_array_equal(stacked[0].numpy(), seen[slot], err_msg=f"slot {slot}")
+    assert seen[3][:, 0, 0].tolist() == [1, 2, 3, 4]  # slot 3 reaches back past the cut (after frame 3) to the reset
+
+
 def test_draws_follow_the_priorities_and_a_draw_refreshes_them():
     cfg = Config(sil_coef=1.0, sil_priority=1.0)
     sil = SelfImitation(cfg, (2, 2), 4, envs=2, seed=1)

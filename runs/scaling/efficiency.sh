@@ -11,7 +11,9 @@
 # variant at W workers gives next to the plain recipe at 2. latestlr5.8e-4 is --gradient-at latest with the lr
 # 1e-3/sqrt(3) at every worker count (its 2-worker runs took that lr from the default's rule, the others from
 # --lr 0.000577); it is the default since 2026-12-22, and "default" the one before it. The plot shows the
-# first default, the one until 2026-12-22 and the one since. Run from the repository root.
+# first default, the one until 2026-12-22 and the one since. lstmskip3 is runs/reference/'s options
+# (--recurrent lstm --spin-frames 12 --skip-penalty 3, 3.6 M frames), whose moving average counts the short
+# episodes a spin ends. Run from the repository root.
 B=runs/baseline
 S=runs/scaling
 RUNS=(
@@ -52,6 +54,8 @@ RUNS=(
   --run w4-latestlr5.8e-4-seed1=$S/w4-latest-seed1 --run w8-latestlr5.8e-4-seed1=$S/w8-latest-lr5.8e-4-seed1
   --run w4-latestlr5.8e-4-seed2=$S/w4-latest-seed2 --run w8-latestlr5.8e-4-seed2=$S/w8-latest-lr5.8e-4-seed2
   --run w2-graded-seed3=$S/w2-graded-seed3
+  --run w2-lstmskip3-seed2=runs/reference --run w2-lstmskip3-seed3=$S/w2-1h-lstm-skip3-seed3
+  --run w16-lstmskip3-seed2=$S/w16-lstm-skip3-seed2
 )
 TARGETS=(--targets 100 200 300 500 700 800 --drop-after 700)
 .venv/bin/python -m a3c.tools.efficiency "${RUNS[@]}" "${TARGETS[@]}" --out $S/efficiency.png \

@@ -233,7 +233,6 @@ def test_a_car_that_finds_no_new_tile_for_stall_frames_is_truncated_in_training_
         *_, truncated, info = env.step(0)
         assert not truncated and "stalled" not in info
     assert env.unwrapped.tile_visited_count >= 20
-    assert "NoProgressLimit" in wrappers(env)
     assert_training_only(cfg, "NoProgressLimit")
 
 

@@ -132,7 +132,7 @@ class SelfImitation:
     def nbytes(self) -> int:
         return sum(m.nbytes for m in self.memories)
 
-    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float, states=None, cut=False) -> None:
+    def add(self, j: int, obs, actions, rewards, ended: bool, bootstrap: float, states=None, cut: bool = False) -> None:
         self.memories[j].add(obs, actions, rewards, ended, bootstrap, self.cfg.gamma, self.max_priority, states, cut)
 
     def step(self, model, segments, bootstraps):

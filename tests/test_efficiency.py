@@ -100,18 +100,26 @@ def test_a_baseline_puts_every_variant_against_its_2_worker_runs(tmp_path, capsy
     assert legends == [["today's recipe", "plain", "stopped before it"]]
 
 
-def test_a_run_from_a_pretrained_network_is_charged_its_frames(tmp_path):
-    """Episodes of 100, 400 and 700 at frames 1,000, 2,000 and 3,000; with windows of 1, 400 comes at frame
-    2,000 from scratch, and at 2,000 + 50,000 when config.json says the starting network took 50,000."""
-    for name, init in (("w2-scratch-seed1", None), ("w2-init-seed1", {"frames": 50_000, "pretrained": True})):
+def test_a_run_from_a_pretrained_network_is_charged_its_frames_and_seconds(tmp_path):
+    """Episodes of 100, 400 and 700 at frames 1,000, 2,000 and 3,000, a minute apart; with windows of 1, 400
+    comes at frame 2,000 and 1 minute from scratch, and at 2,000 + 50,000 frames and 1 + 5 minutes when
+    config.json says the starting network took 50,000 frames and 300 s."""
+    start = 1_800_000_000.0
+    pretrained = {"frames": 50_000, "trained_seconds": 300.0, "pretrained": True}
+    for name, init in (("w2-scratch-seed1", None), ("w2-init-seed1", pretrained)):
         run = tmp_path / name
         writer = SummaryWriter(log_dir=str(run))
-        for frame, value in ((1000, 100.0), (2000, 400.0), (3000, 700.0)):
-            writer.add_scalar("charts/episodic_return", value, frame)
+        for i, (frame, value) in enumerate(((1000, 100.0), (2000, 400.0), (3000, 700.0))):
+            writer.add_scalar("charts/episodic_return", value, frame, walltime=start + 60 * i)
         writer.close()
         if init:
             (run / "config.json").write_text(json.dumps({"config": {}, "init_from": init}))
-        row = run_row(run, [400], window=1, level=700)
+        row = run_row(run, [400, 800], window=1, level=700)
         offset = init["frames"] if init else 0
         assert row["to"]["400"] == 2000 + offset and row["init_frames"] == offset
         assert row["frames"] == 3000 + offset
+        assert row["minutes_to"]["400"] == pytest.approx(6.0 if init else 1.0)
+        assert row["minutes_to"]["800"] is None
+    table = efficiency_tool.format_rows([row], [400, 800], 700, minutes=True).splitlines()
+    assert table[0].split()[6:12] == ["min", "to", "400", "min", "to", "800"]
+    assert table[1].split()[4:6] == ["6.0", "-"]

@@ -11,7 +11,9 @@ E(W) = (frames 2 workers need, mean over their seeds) / (frames W workers need, 
 
 A run started with --init-from is charged what its starting network cost: the frames recorded in its
 config.json's init_from (those of the pretraining, the expert's included, or of the run it came from) are added
-to every frame count, so that frames to a target compare with a run from scratch.
+to every frame count, so that frames to a target compare with a run from scratch. --minutes adds the
+wall-clock to each target: seconds since the run's first log point, plus the init_from's trained_seconds (the
+pretraining's, which includes driving the expert). A run resumed after a stop counts the time it lay stopped.
 """
 
 from __future__ import annotations
@@ -30,11 +32,17 @@ NAME = re.compile(r"^w(\d+)-(.+)-seed(\d+)$")
 EVAL_AT = re.compile(r"eval-(\d+(?:\.\d+)?)M\.json")  # an evaluation at X M frames, mid-budget or at the end
 
 
-def frames_to(frames: np.ndarray, returns: np.ndarray, window: int, target: float) -> int | None:
-    """The frame of the episode at which a full window's mean first reached `target`, or None."""
+def first_reached(returns: np.ndarray, window: int, target: float) -> int | None:
+    """The index of the episode at which a full window's mean first reached `target`, or None."""
     full = moving_average(returns, window)[window - 1 :]
     hit = np.nonzero(full >= target)[0]
-    return int(frames[window - 1 + hit[0]]) if len(hit) else None
+    return window - 1 + int(hit[0]) if len(hit) else None
+
+
+def frames_to(frames: np.ndarray, returns: np.ndarray, window: int, target: float) -> int | None:
+    """The frame of the episode at which a full window's mean first reached `target`, or None."""
+    i = first_reached(returns, window, target)
+    return None if i is None else int(frames[i])
 
 
 def drop_after(returns: np.ndarray, window: int, level: float) -> float | None:
@@ -48,12 +56,12 @@ def drop_after(returns: np.ndarray, window: int, level: float) -> float | None:
     return float((np.maximum.accumulate(rest) - rest).max())
 
 
-def init_frames(run_dir: Path) -> int:
-    """The frames the run's starting network was trained on (config.json's init_from), 0 from scratch."""
+def init_cost(run_dir: Path) -> tuple[int, float]:
+    """The frames and seconds the run's starting network was trained for (config.json's init_from), 0 and 0
+    from scratch."""
     path = run_dir / "config.json"
-    if not path.exists():
-        return 0
-    return int(json.loads(path.read_text()).get("init_from", {}).get("frames", 0))
+    init = json.loads(path.read_text()).get("init_from", {}) if path.exists() else {}
+    return int(init.get("frames", 0)), float(init.get("trained_seconds", 0.0))
 
 
 def run_row(run_dir: Path, targets: list[float], window: int, level: float, name: str = "") -> dict | None:
@@ -64,9 +72,10 @@ def run_row(run_dir: Path, targets: list[float], window: int, level: float, name
         return None
     if not run_dir.is_dir():
         raise ValueError(f"{run_dir}: no such run folder")
-    frames, _, returns = episode_curve(run_dir)
-    charged = init_frames(run_dir)
+    frames, seconds, returns = episode_curve(run_dir)
+    charged, charged_seconds = init_cost(run_dir)
     frames = frames + charged
+    reached = {f"{t:g}": first_reached(returns, window, t) for t in targets}
     row = {
         "run": name,
         "workers": int(match.group(1)),
@@ -74,7 +83,9 @@ def run_row(run_dir: Path, targets: list[float], window: int, level: float, name
         "seed": int(match.group(3)),
         "frames": int(frames[-1]),
         "init_frames": charged,
-        "to": {f"{t:g}": frames_to(frames, returns, window, t) for t in targets},
+        "init_seconds": charged_seconds,
+        "to": {t: None if i is None else int(frames[i]) for t, i in reached.items()},
+        "minutes_to": {t: None if i is None else (seconds[i] + charged_seconds) / 60 for t, i in reached.items()},
         "drop_after": drop_after(returns, window, level),
         "final_ma": float(moving_average(returns, window)[-1]),
         "score": None,
@@ -136,13 +147,18 @@ def describe(workers: int, by_workers: dict, baseline: str | None = None) -> str
     return f"E({workers}) {e:.2f} ({k} of {n} seeds; {two}: {by_workers[2][1]} of {by_workers[2][2]})"
 
 
-def format_rows(rows: list[dict], targets: list[float], level: float) -> str:
+def format_rows(rows: list[dict], targets: list[float], level: float, minutes: bool = False) -> str:
     head = f"{'run':<32} {'frames':>10}" + "".join(f" {'to ' + format(t, 'g'):>10}" for t in targets)
+    if minutes:
+        head += "".join(f" {'min to ' + format(t, 'g'):>10}" for t in targets)
     head += f" {'drop after ' + format(level, 'g'):>15} {'final MA':>8}  score"
     lines = [head]
     for r in rows:
         line = f"{r['run']:<32} {r['frames']:>10,}"
         line += "".join(f" {r['to'][f'{t:g}']:>10,}" if r["to"][f"{t:g}"] else f" {'-':>10}" for t in targets)
+        if minutes:
+            cells = (r["minutes_to"][f"{t:g}"] for t in targets)
+            line += "".join(f" {'-':>10}" if m is None else f" {m:>10.1f}" for m in cells)
         line += f" {r['drop_after']:>15.1f}" if r["drop_after"] is not None else f" {'-':>15}"
         lines.append(line + f" {r['final_ma']:>8.1f}  {r['score'] or '-'}")
     return "\n".join(lines)
@@ -211,6 +227,7 @@ def main(argv=None) -> int:
     p.add_argument("--targets", type=float, nargs="+", default=[300, 500, 800], help="moving-average levels")
     p.add_argument("--drop-after", type=float, default=700, help="measure falls once the moving average got here")
     p.add_argument("--window", type=int, default=100, help="episodes in the moving average")
+    p.add_argument("--minutes", action="store_true", help="also the wall-clock minutes to each target")
     p.add_argument("--out", type=Path, default=None, help="frames-to-target against workers, as a PNG")
     p.add_argument("--json", type=Path, default=None, help="write the rows and the efficiency table here")
     p.add_argument(
@@ -267,7 +284,7 @@ def main(argv=None) -> int:
     if problem:
         print(f"a3c.tools.efficiency: error: {problem}", file=sys.stderr)
         return 2
-    print(format_rows(rows, args.targets, args.drop_after))
+    print(format_rows(rows, args.targets, args.drop_after, args.minutes))
     table = efficiency(rows, args.targets)
     print_efficiency(table)
     against = None

@@ -4,7 +4,7 @@
 # and seconds charged to the runs that start from it (config.json's init_from). Run from the repository root.
 # The seed-3 pretrained run was stopped at 30 minutes and the frozen stock-colour one at 24, for their frames to
 # 800: their scores are at their stops.
-python -m a3c.tools.efficiency \
+.venv/bin/python -m a3c.tools.efficiency \
   --run w2-scratch-seed2=runs/reference \
   --run w2-scratch-seed3=runs/scaling/w2-1h-lstm-skip3-seed3 \
   --run w2-initrandomfreeze-seed2=runs/transfer/w2-1h-lstm-skip3-initrandom-freeze-seed2 \

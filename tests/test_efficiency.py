@@ -7,18 +7,17 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from a3c.tools import efficiency as efficiency_tool
-from a3c.tools.efficiency import drop_after, efficiency, frames_to, main, run_row, score
+from a3c.tools.efficiency import drop_after, efficiency, first_reached, main, run_row, score
 
 
-def test_frames_to_a_target_needs_a_full_window():
-    frames = np.array([100, 200, 300, 400, 500])
+def test_a_target_is_reached_only_by_a_full_window():
     returns = np.array([900.0, 0.0, 300.0, 600.0, 0.0])
-    # windows of 2: means 450 (frames 200), 150 (300), 450 (400), 300 (500); the lone 900 is not a window
-    assert frames_to(frames, returns, 2, 400) == 200
-    assert frames_to(frames, returns, 2, 451) is None
-    rising = np.array([0.0, 0.0, 300.0, 600.0, 900.0])  # windows of 3: 100 (frame 300), 300 (400), 600 (500)
-    assert frames_to(frames, rising, 3, 300) == 400
-    assert frames_to(frames, rising, 3, 301) == 500
+    # windows of 2 end at episodes 1..4: means 450, 150, 450, 300; the lone 900 is not a window
+    assert first_reached(returns, 2, 400) == 1
+    assert first_reached(returns, 2, 451) is None
+    rising = np.array([0.0, 0.0, 300.0, 600.0, 900.0])  # windows of 3 end at 2, 3, 4: means 100, 300, 600
+    assert first_reached(rising, 3, 300) == 3
+    assert first_reached(rising, 3, 301) == 4
 
 
 def test_drop_is_measured_from_the_first_time_the_level_is_reached():

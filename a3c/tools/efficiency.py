@@ -39,12 +39,6 @@ def first_reached(returns: np.ndarray, window: int, target: float) -> int | None
     return window - 1 + int(hit[0]) if len(hit) else None
 
 
-def frames_to(frames: np.ndarray, returns: np.ndarray, window: int, target: float) -> int | None:
-    """The frame of the episode at which a full window's mean first reached `target`, or None."""
-    i = first_reached(returns, window, target)
-    return None if i is None else int(frames[i])
-
-
 def drop_after(returns: np.ndarray, window: int, level: float) -> float | None:
     """After a full window's mean first reached `level`: the deepest fall below its best so far, or None if it
     never got there."""
